@@ -1,0 +1,252 @@
+"""The take on disk: `take.toml`, its cameras' frame sources, time base and analysis folder.
+
+Schema (format "chutescope-take/1"); paths are relative to the take folder unless absolute:
+
+    format = "chutescope-take/1"
+    [take]
+    name = "drop-07"
+    fps = 1000.0                      # common time base (optional when timestamps or videos tell it)
+    calibration = "calibration.toml"
+    calibration_format = "anipose"    # optional: anipose | opencv | colmap | caliscope
+    calibration_units = "m"           # unit of the calibration's translations
+    [[camera]]                        # one per camera, named as in the calibration
+    name = "cam1"
+    source = "footage/cam1"           # video file, image folder or glob
+    timestamps = "footage/cam1.csv"   # optional: frame,time_s
+    offset_s = 0.0                    # optional constant time offset
+    flat_field = { gray = [...], white = [...] }   # optional flat-field card images
+    [ground_truth]                    # optional (synthetic takes)
+    path = "truth/truth.toml"
+"""
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from .camera import Rig
+from .errors import InputError
+from .frames import FrameSource, open_source
+from .timebase import TimeBase, build_time_base, read_timestamps
+
+FORMAT = "chutescope-take/1"
+TAKE_FILE = "take.toml"
+
+
+@dataclass
+class CameraEntry:
+    name: str
+    source: Path
+    timestamps: Path | None = None
+    offset_s: float = 0.0
+    flat_field: dict[str, list[Path]] = field(default_factory=dict)
+
+
+@dataclass
+class Take:
+    root: Path
+    name: str
+    calibration: Path
+    cameras: list[CameraEntry]
+    fps: float | None = None
+    calibration_format: str | None = None
+    calibration_units: str = "m"
+    ground_truth: Path | None = None
+
+    @property
+    def file(self) -> Path:
+        return self.root / TAKE_FILE
+
+    @property
+    def analysis_dir(self) -> Path:
+        return self.root / "analysis"
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def camera(self, name: str) -> CameraEntry:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise InputError(f"the take has no camera {name!r} (cameras: {', '.join(self.camera_names)})",
+                         path=self.file)
+
+    @cached_property
+    def rig(self) -> Rig:
+        """The calibration, with cameras in the take's order."""
+        from .rig_io import load_rig
+
+        rig = load_rig(self.calibration, format=self.calibration_format, units=self.calibration_units)
+        check_names_match(rig, self.camera_names, self.calibration, self.file)
+        return Rig([rig[n] for n in self.camera_names], source=str(self.calibration))
+
+    @cached_property
+    def sources(self) -> dict[str, FrameSource]:
+        return {c.name: open_source(c.source, camera=c.name) for c in self.cameras}
+
+    @cached_property
+    def time_base(self) -> TimeBase:
+        stamps = {c.name: read_timestamps(c.timestamps, c.name) for c in self.cameras if c.timestamps}
+        return build_time_base(
+            self.camera_names, [len(self.sources[n]) for n in self.camera_names], fps=self.fps,
+            timestamps=stamps, offsets_s={c.name: c.offset_s for c in self.cameras},
+            source_fps={n: s.fps for n, s in self.sources.items()},
+            timestamp_files={c.name: str(c.timestamps) for c in self.cameras if c.timestamps})
+
+    def validate(self) -> None:
+        """Open everything once and check that it agrees; raise InputError on the first problem."""
+        rig = self.rig
+        for cam in rig:
+            src = self.sources[cam.name]
+            if src.size != cam.size:
+                raise InputError(f"frames are {src.width}x{src.height} but the calibration says "
+                                 f"{cam.width}x{cam.height}", path=src.path, camera=cam.name,
+                                 fix="use the calibration made for this footage (or the footage at full resolution)")
+        for entry in self.cameras:
+            for kind, files in entry.flat_field.items():
+                for f in files:
+                    if not Path(f).is_file():
+                        raise InputError(f"flat-field {kind} card image does not exist", path=f, camera=entry.name,
+                                         fix="fix the flat_field paths in take.toml")
+        _ = self.time_base
+
+
+def check_names_match(rig: Rig, names: list[str], calibration: Path, take_file: Path | None) -> None:
+    missing = [n for n in names if n not in rig.names]
+    if missing:
+        raise InputError(f"the calibration has no camera named {', '.join(map(repr, missing))}; it has "
+                         f"{', '.join(map(repr, rig.names))}", path=calibration,
+                         fix="name each source after its camera in the calibration (NAME=PATH)")
+
+
+def _resolve(root: Path, value: str | None) -> Path | None:
+    if value is None:
+        return None
+    p = Path(os.path.expanduser(str(value)))
+    return p if p.is_absolute() else root / p
+
+
+def load_take(path: str | Path) -> Take:
+    """Read a take from its folder or its take.toml. Raises InputError on a malformed file."""
+    path = Path(path)
+    file = path / TAKE_FILE if path.is_dir() else path
+    if not file.is_file():
+        raise InputError("no take.toml here", path=file,
+                         fix="create one with `bin/chutescope take init DIR --calibration FILE --source NAME=PATH ...`")
+    try:
+        data = tomllib.loads(file.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"take.toml is not valid TOML: {exc}", path=file, fix="correct the line named") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"take.toml cannot be read: {exc}", path=file) from exc
+    if data.get("format") != FORMAT:
+        raise InputError(f"format is {data.get('format')!r}, expected {FORMAT!r}", path=file,
+                         fix="this file was not written for this version of ChuteScope")
+    root = file.parent
+    info = data.get("take", {})
+    if "calibration" not in info:
+        raise InputError("[take] has no 'calibration'", path=file, fix="name the rig calibration file")
+    cams = data.get("camera", [])
+    if not cams:
+        raise InputError("no [[camera]] entries", path=file, fix="give one [[camera]] per camera")
+    entries = []
+    for i, cam in enumerate(cams):
+        if "name" not in cam or "source" not in cam:
+            raise InputError(f"[[camera]] number {i + 1} needs 'name' and 'source'", path=file)
+        flat = {kind: [_resolve(root, f) for f in (files if isinstance(files, list) else [files])]
+                for kind, files in cam.get("flat_field", {}).items()}
+        entries.append(CameraEntry(name=str(cam["name"]), source=_resolve(root, cam["source"]),
+                                   timestamps=_resolve(root, cam.get("timestamps")),
+                                   offset_s=float(cam.get("offset_s", 0.0)), flat_field=flat))
+    names = [e.name for e in entries]
+    if len(set(names)) != len(names):
+        raise InputError(f"camera names repeat: {names}", path=file, fix="give each camera its own name")
+    fps = info.get("fps")
+    gt = data.get("ground_truth", {}).get("path")
+    return Take(root=root, name=str(info.get("name", root.name)), calibration=_resolve(root, info["calibration"]),
+                cameras=entries, fps=None if fps is None else float(fps),
+                calibration_format=info.get("calibration_format"),
+                calibration_units=str(info.get("calibration_units", "m")), ground_truth=_resolve(root, gt))
+
+
+def _relative(root: Path, path: Path) -> str:
+    path = Path(path).resolve()
+    try:
+        return path.relative_to(root.resolve()).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def take_document(take: Take) -> dict:
+    """The take.toml content for a Take (paths relative to its folder where inside it)."""
+    info = {"name": take.name, "calibration": _relative(take.root, take.calibration),
+            "calibration_units": take.calibration_units}
+    if take.fps is not None:
+        info["fps"] = float(take.fps)
+    if take.calibration_format:
+        info["calibration_format"] = take.calibration_format
+    cams = []
+    for c in take.cameras:
+        entry = {"name": c.name, "source": _relative(take.root, c.source)}
+        if c.timestamps:
+            entry["timestamps"] = _relative(take.root, c.timestamps)
+        if c.offset_s:
+            entry["offset_s"] = float(c.offset_s)
+        if c.flat_field:
+            entry["flat_field"] = {k: [_relative(take.root, f) for f in v] for k, v in c.flat_field.items()}
+        cams.append(entry)
+    doc = {"format": FORMAT, "take": info, "camera": cams}
+    if take.ground_truth:
+        doc["ground_truth"] = {"path": _relative(take.root, take.ground_truth)}
+    return doc
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so a reader never sees half a file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def create_take(take_dir: str | Path, *, calibration: str | Path, sources: dict[str, str | Path],
+                timestamps: dict[str, str | Path] | None = None, fps: float | None = None,
+                offsets_s: dict[str, float] | None = None, flat_fields: dict[str, dict[str, list]] | None = None,
+                ground_truth: str | Path | None = None, name: str | None = None,
+                calibration_format: str | None = None, calibration_units: str = "m",
+                overwrite: bool = False) -> Take:
+    """Create a take from existing files (nothing is copied). Everything is opened and checked
+    first; take.toml is written only when all of it agrees."""
+    root = Path(take_dir)
+    if (root / TAKE_FILE).exists() and not overwrite:
+        raise InputError("a take already exists here", path=root / TAKE_FILE,
+                         fix="choose another folder, or pass --force to replace take.toml")
+    if not sources:
+        raise InputError("no frame sources given", fix="give one --source NAME=PATH per camera")
+    timestamps = timestamps or {}
+    offsets_s = offsets_s or {}
+    flat_fields = flat_fields or {}
+    for label, mapping in (("--timestamps", timestamps), ("--offset", offsets_s), ("flat field", flat_fields)):
+        unknown = [n for n in mapping if n not in sources]
+        if unknown:
+            raise InputError(f"{label} names camera(s) {', '.join(map(repr, unknown))} that have no --source",
+                             fix=f"use the camera names of the sources: {', '.join(sources)}")
+    here = Path.cwd()
+    absolute = lambda p: p if Path(p).is_absolute() else (here / p)  # noqa: E731
+    take = Take(root=root, name=name or root.resolve().name, calibration=absolute(Path(calibration)),
+                cameras=[CameraEntry(name=n, source=absolute(Path(p)),
+                                     timestamps=absolute(Path(timestamps[n])) if n in timestamps else None,
+                                     offset_s=float(offsets_s.get(n, 0.0)),
+                                     flat_field={k: [absolute(Path(f)) for f in v]
+                                                 for k, v in flat_fields.get(n, {}).items()})
+                         for n, p in sources.items()],
+                fps=fps, calibration_format=calibration_format, calibration_units=calibration_units,
+                ground_truth=absolute(Path(ground_truth)) if ground_truth else None)
+    take.validate()
+    import tomli_w
+
+    root.mkdir(parents=True, exist_ok=True)
+    write_atomic(root / TAKE_FILE, tomli_w.dumps(take_document(take)))
+    return load_take(root)
