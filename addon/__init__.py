@@ -1,0 +1,24 @@
+"""Blender glue: registration of properties, operators and panels."""
+import bpy
+
+from . import properties
+from ..operators import import_take, look_through
+from ..panels import take_panel
+
+_MODULES = (properties, import_take, look_through, take_panel)
+
+
+def register():
+    for module in _MODULES:
+        for cls in module.CLASSES:
+            bpy.utils.register_class(cls)
+        if hasattr(module, "register"):
+            module.register()
+
+
+def unregister():
+    for module in reversed(_MODULES):
+        if hasattr(module, "unregister"):
+            module.unregister()
+        for cls in reversed(module.CLASSES):
+            bpy.utils.unregister_class(cls)

@@ -1,0 +1,225 @@
+"""`bin/chutescope`: the command line. Each subcommand is a thin call into core/ or addon/."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..core.errors import ChuteScopeError, InputError
+
+
+def _pairs(values: list[str] | None, option: str, convert=str) -> dict:
+    """NAME=VALUE arguments -> {NAME: VALUE}."""
+    out = {}
+    for item in values or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            raise InputError(f"{option} {item!r} is not NAME=VALUE", fix=f"write e.g. {option} cam1=...")
+        if name in out:
+            raise InputError(f"{option} gives camera {name!r} twice")
+        try:
+            out[name] = convert(value)
+        except ValueError:
+            raise InputError(f"{option} {item!r}: {value!r} is not a number") from None
+    return out
+
+
+# ---- take ------------------------------------------------------------------------------
+def cmd_take_init(args) -> int:
+    from ..core.take import create_take
+
+    take = create_take(args.dir, calibration=args.calibration, sources=_pairs(args.source, "--source"),
+                       timestamps=_pairs(args.timestamps, "--timestamps"), fps=args.fps,
+                       offsets_s=_pairs(args.offset, "--offset", float), name=args.name,
+                       calibration_format=args.calibration_format, calibration_units=args.units,
+                       overwrite=args.force)
+    print(f"wrote {take.file}")
+    return _print_take(take)
+
+
+def _print_take(take) -> int:
+    tb = take.time_base
+    s = tb.summary()
+    print(f"take {take.name}: {len(take.cameras)} cameras, {s['n_sets']} frame sets at {s['fps']:g} fps "
+          f"({s['fps_source']}), {s['complete_sets']} complete")
+    for cam, info in zip(take.rig, s["cameras"]):
+        hfov, vfov = cam.fov_deg()
+        src = take.sources[cam.name]
+        print(f"  {cam.name}: {src.kind} {src.width}x{src.height}, {info['recorded_frames']} frames, "
+              f"{info['dropped_frames']} dropped {info['dropped_slots'][:10]}, fov {hfov:.2f}x{vfov:.2f} deg, "
+              f"sync residual max {1e6 * (info['max_residual_s'] or 0):.1f} us")
+    for note in s["notes"]:
+        print(f"  note: {note}")
+    return 0
+
+
+def cmd_take_info(args) -> int:
+    from ..core.take import load_take
+
+    take = load_take(args.take)
+    take.validate()
+    if args.json:
+        print(json.dumps(take.time_base.summary(), indent=2))
+        return 0
+    return _print_take(take)
+
+
+# ---- rig -------------------------------------------------------------------------------
+def cmd_rig_convert(args) -> int:
+    from ..core.rig_io import load_rig, save_rig
+
+    rig = load_rig(args.input, format=args.from_format, units=args.units)
+    out = save_rig(rig, args.output, format=args.to_format)
+    print(f"wrote {out} ({len(rig)} cameras)")
+    return 0
+
+
+def cmd_rig_info(args) -> int:
+    from ..core.rig_io import load_rig
+
+    rig = load_rig(args.calibration, format=args.format, units=args.units)
+    for cam, rel in zip(rig, rig.relative_to_first()):
+        h, v = cam.fov_deg()
+        print(f"{cam.name}: {cam.width}x{cam.height} fx={cam.fx:.3f} fy={cam.fy:.3f} cx={cam.cx:.3f} "
+              f"cy={cam.cy:.3f} hFOV={h:.2f} vFOV={v:.2f} d1={rel['distance_m']:.4f} m "
+              f"theta1={rel['angle_deg']:.2f} deg")
+    return 0
+
+
+# ---- synth -----------------------------------------------------------------------------
+def cmd_synth_uplook(args) -> int:
+    from ..core.synth.uplook import make_uplook_take
+
+    path = make_uplook_take(args.dir, width=args.width, height=args.height, n_frames=args.frames, fps=args.fps,
+                            seed=args.seed, drops_per_camera=args.drops, noise=not args.no_noise)
+    print(f"wrote {path}")
+    return 0
+
+
+# ---- blend / demo ----------------------------------------------------------------------
+def cmd_blend(args) -> int:
+    from ..addon.batch import build_blend
+
+    result = build_blend(args.take, args.output, footage=not args.no_footage)
+    print(f"wrote {result['blend']}: {len(result['cameras'])} cameras, {result['n_sets']} frame sets")
+    for note in result["notes"]:
+        print(f"  note: {note}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """The main job on the built-in demo take: synthesize it, check the time base against
+    its truth, and build the Blender scene."""
+    import numpy as np
+
+    from ..addon.batch import build_blend
+    from ..core.synth.uplook import make_uplook_take
+    from ..core.take import load_take
+
+    out = Path(args.dir)
+    take_dir = out / "take"
+    if not (take_dir / "take.toml").is_file():
+        make_uplook_take(take_dir, width=args.width, height=args.height, n_frames=args.frames, seed=args.seed)
+        print(f"synthesized the demo take in {take_dir}")
+    take = load_take(take_dir)
+    take.validate()
+    _print_take(take)
+    truth_dropped = take.root / "truth" / "dropped.csv"
+    if truth_dropped.is_file():
+        rows = np.genfromtxt(truth_dropped, delimiter=",", names=True, dtype=None, encoding=None)
+        rows = np.atleast_1d(rows)
+        found = {(t.name, int(s)) for t in take.time_base.timings for s in t.dropped_slots}
+        true = {(str(r["camera"]), int(r["slot"])) for r in rows}
+        print(f"resequencing: {len(found & true)}/{len(true)} dropped frames recovered, "
+              f"{len(found - true)} false detections")
+    result = build_blend(take_dir, out / "scene.blend")
+    print(f"wrote {result['blend']}: {len(result['cameras'])} cameras with footage, {result['n_sets']} frame sets")
+    return 0
+
+
+# ---- parser ----------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="chutescope", description="Photogrammetric analysis of parachute tests.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    take = sub.add_parser("take", help="create or inspect a take").add_subparsers(dest="take_cmd", required=True,
+                                                                                 metavar="ACTION")
+    init = take.add_parser("init", help="create DIR/take.toml from existing footage and calibration",
+                           description="Create a take from existing files; footage is not copied. Everything "
+                                       "is opened and checked before take.toml is written.")
+    init.add_argument("dir", help="take folder (created if needed)")
+    init.add_argument("--calibration", required=True, help="rig calibration (Anipose calibration.toml, OpenCV "
+                                                          "YAML/XML, COLMAP text folder, Caliscope camera_array.toml)")
+    init.add_argument("--calibration-format", choices=["anipose", "opencv", "colmap", "caliscope"],
+                      help="format of --calibration (default: from the file)")
+    init.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"],
+                      help="unit of the calibration's translations (default m)")
+    init.add_argument("--source", action="append", metavar="NAME=PATH", required=True,
+                      help="frame source of camera NAME: a video file, an image folder or a glob; repeat per camera")
+    init.add_argument("--timestamps", action="append", metavar="NAME=CSV",
+                      help="per-frame timestamps of camera NAME (CSV with header frame,time_s)")
+    init.add_argument("--offset", action="append", metavar="NAME=SECONDS", help="constant time offset of NAME")
+    init.add_argument("--fps", type=float, help="frame rate of the common time base")
+    init.add_argument("--name", help="take name (default: the folder name)")
+    init.add_argument("--force", action="store_true", help="replace an existing take.toml")
+    init.set_defaults(func=cmd_take_init)
+    info = take.add_parser("info", help="check a take and print its cameras and time base")
+    info.add_argument("take", help="take folder or take.toml")
+    info.add_argument("--json", action="store_true", help="print the time-base summary as JSON")
+    info.set_defaults(func=cmd_take_info)
+
+    rig = sub.add_parser("rig", help="read, convert and inspect rig calibrations").add_subparsers(
+        dest="rig_cmd", required=True, metavar="ACTION")
+    conv = rig.add_parser("convert", help="convert a calibration between formats")
+    conv.add_argument("input")
+    conv.add_argument("output", help="file (.toml Anipose, .yaml/.xml OpenCV) or folder (COLMAP text)")
+    conv.add_argument("--from", dest="from_format", choices=["anipose", "opencv", "colmap", "caliscope"])
+    conv.add_argument("--to", dest="to_format", choices=["anipose", "opencv", "colmap"])
+    conv.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"], help="unit of the input's translations")
+    conv.set_defaults(func=cmd_rig_convert)
+    rinfo = rig.add_parser("info", help="print intrinsics, fields of view and baselines (paper Table 4)")
+    rinfo.add_argument("calibration")
+    rinfo.add_argument("--format", choices=["anipose", "opencv", "colmap", "caliscope"])
+    rinfo.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"])
+    rinfo.set_defaults(func=cmd_rig_info)
+
+    synth = sub.add_parser("synth", help="synthetic takes with ground truth").add_subparsers(
+        dest="synth_cmd", required=True, metavar="KIND")
+    up = synth.add_parser("uplook", help="the ASPIRE three-camera uplook take of a disk-gap-band canopy")
+    up.add_argument("dir", help="output folder (must not exist or be empty)")
+    up.add_argument("--width", type=int, default=480, help="image width in pixels (aspect 3840:2400 kept by --height)")
+    up.add_argument("--height", type=int, default=300)
+    up.add_argument("--frames", type=int, default=40, help="number of frame slots")
+    up.add_argument("--fps", type=float, default=250.0)
+    up.add_argument("--seed", type=int, default=0)
+    up.add_argument("--drops", type=int, default=2, help="dropped frames per camera")
+    up.add_argument("--no-noise", action="store_true", help="no sensor noise")
+    up.set_defaults(func=cmd_synth_uplook)
+
+    blend = sub.add_parser("blend", help="build a .blend of a take (cameras, footage, time base) with the bpy module")
+    blend.add_argument("take", help="take folder or take.toml")
+    blend.add_argument("-o", "--output", required=True, help="the .blend to write")
+    blend.add_argument("--no-footage", action="store_true", help="cameras only, no background footage")
+    blend.set_defaults(func=cmd_blend)
+
+    demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, build the scene")
+    demo.add_argument("dir", nargs="?", default="demo", help="output folder (default ./demo)")
+    demo.add_argument("--width", type=int, default=480)
+    demo.add_argument("--height", type=int, default=300)
+    demo.add_argument("--frames", type=int, default=40)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ChuteScopeError as exc:
+        print(f"chutescope: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("chutescope: interrupted", file=sys.stderr)
+        return 130
