@@ -15,6 +15,7 @@ from pathlib import Path
 from .camera import Rig
 from .errors import InputError
 from .rig_formats import anipose, caliscope, colmap_text, opencv_storage
+from .rig_formats.fields import read_toml
 
 FORMATS = ("anipose", "opencv", "colmap", "caliscope")
 WRITABLE = ("anipose", "opencv", "colmap")
@@ -48,7 +49,7 @@ def _infer_format(path: Path) -> str:
     if suffix in OPENCV_SUFFIXES:
         return "opencv"
     if suffix == ".toml":
-        data = anipose.read_toml(path)
+        data = read_toml(path)
         if caliscope.looks_like(data):
             return "caliscope"
         if anipose.looks_like(data) or anipose.camera_tables(data):

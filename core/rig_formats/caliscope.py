@@ -40,8 +40,8 @@ import numpy as np
 
 from ..camera import Camera, Rig
 from ..errors import InputError
-from .anipose import (image_size, matrix3, natural_key, read_toml, require, rotation_from_rodrigues,
-                      vector)
+from ..rotation import rotation_from_rodrigues
+from .fields import image_size, matrix3, natural_key, read_toml, require, vector
 
 DIST_SIZES = (4, 5, 8)
 _LEGACY_TABLE = re.compile(r"^cam_(\d+)$")

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..camera import Camera, Rig
 from ..errors import InputError
-from .anipose import quaternion_from_rotation, rotation_from_quaternion
+from ..rotation import quaternion_from_rotation, rotation_from_quaternion
 
 PIXEL_CENTRE = 0.5  # COLMAP pixel (0,0) spans [0,1); its centre is 0.5
 N_PARAMS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8, "FULL_OPENCV": 12}

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..camera import Camera, Rig
 from ..errors import InputError
-from .anipose import rotation_from_rodrigues
+from ..rotation import rotation_from_rodrigues
 
 DIST_SIZES = (4, 5, 8)
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")  # what FileStorage accepts as a node name (YAML and XML)

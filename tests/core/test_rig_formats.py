@@ -11,8 +11,8 @@ import pytest
 
 from chutescope.core.camera import Camera, Rig
 from chutescope.core.errors import InputError
-from chutescope.core.rig_formats.anipose import (quaternion_from_rotation, rodrigues_from_rotation,
-                                                 rotation_from_quaternion, rotation_from_rodrigues)
+from chutescope.core.rotation import (quaternion_from_rotation, rodrigues_from_rotation, rotation_from_quaternion,
+                                      rotation_from_rodrigues)
 from chutescope.core.rig_io import load_rig, save_rig
 
 CALISCOPE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "caliscope_4cam"
