@@ -35,8 +35,12 @@ def read_timestamps(path: str | Path, camera: str | None = None) -> np.ndarray:
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"timestamp file cannot be read: {exc}", path=path, camera=camera) from exc
     rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
-    if not rows or [c.strip() for c in rows[0][:2]] != ["frame", "time_s"]:
-        raise InputError("first line must be the header 'frame,time_s'", path=path, camera=camera,
+    header = [c.strip() for c in rows[0]] if rows else []
+    if header[:3] == ["sync_index", "cam_id", "frame_time"]:
+        rows = [["frame", "time_s"]] + _caliscope_rows(rows, path, camera)
+    elif header[:2] != ["frame", "time_s"]:
+        raise InputError("first line must be the header 'frame,time_s' (or Caliscope's "
+                         "'sync_index,cam_id,frame_time')", path=path, camera=camera,
                          fix="write one row per recorded frame: 0-based frame index, time in seconds")
     frames, times = [], []
     for line_no, row in enumerate(rows[1:], start=2):
@@ -65,6 +69,21 @@ def read_timestamps(path: str | Path, camera: str | None = None) -> np.ndarray:
                          f"{times_a[bad - 1]:.9f} s", path=path, camera=camera, frame=bad,
                          fix="timestamps must increase strictly; check for a clock reset or a merged file")
     return times_a
+
+
+def _caliscope_rows(rows: list[list[str]], path: Path, camera: str | None) -> list[list[str]]:
+    """Caliscope's one file for all cameras: this camera's rows (cam_id = the number that ends
+    its name, e.g. cam_2), in file order, as frame,time_s rows."""
+    digits = "".join(ch for ch in reversed(camera or "") if ch.isdigit())[::-1]
+    if not camera or not digits or not (camera or "").endswith(digits):
+        raise InputError("a Caliscope timestamp file lists all cameras by cam_id; the camera name must end in "
+                         "its id (e.g. cam_0)", path=path, camera=camera,
+                         fix="name the camera after its Caliscope port, e.g. --source cam_0=...")
+    mine = [r for r in rows[1:] if len(r) > 2 and r[1].strip() == str(int(digits))]
+    if not mine:
+        raise InputError(f"no rows with cam_id {int(digits)}", path=path, camera=camera,
+                         fix="check the camera's id in the file")
+    return [[str(i), r[2]] for i, r in enumerate(mine)]
 
 
 @dataclass

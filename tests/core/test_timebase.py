@@ -100,3 +100,14 @@ def test_bad_timestamp_files_name_the_file(tmp_path, body, message):
     with pytest.raises(InputError, match=message) as info:
         read_timestamps(path, "cam9")
     assert "cam9_stamps.csv" in str(info.value) and "cam9" in str(info.value)
+
+
+def test_caliscope_combined_timestamp_file(tmp_path):
+    path = tmp_path / "timestamps.csv"
+    path.write_text("sync_index,cam_id,frame_time\n0,1,10.01\n0,0,10.0\n1,0,10.17\n1,1,10.18\n2,0,10.33\n")
+    assert read_timestamps(path, "cam_0").tolist() == [10.0, 10.17, 10.33]
+    assert read_timestamps(path, "cam_1").tolist() == [10.01, 10.18]
+    with pytest.raises(InputError, match="must end in its id"):
+        read_timestamps(path, "left")
+    with pytest.raises(InputError, match="no rows with cam_id 7"):
+        read_timestamps(path, "cam_7")
