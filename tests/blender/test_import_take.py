@@ -77,3 +77,20 @@ def test_blend_command_writes_a_scene_that_reopens(take_with_drop, tmp_path):
     assert sorted(o.name for o in cams) == ["left", "right"]
     assert all(o.data.background_images[0].clip is not None for o in cams)
     bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def test_batch_script_runs_under_plain_python(take_with_drop, tmp_path):
+    """scripts/blend_take.py is the `blender -b -P` script; with the bpy module it runs as is."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "blend_take.py"
+    out = tmp_path / "batch.blend"
+    res = subprocess.run([sys.executable, str(script), str(take_with_drop.root), "-o", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert out.is_file() and "2 cameras, 10 frame sets" in res.stdout
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "nowhere"), "-o", str(tmp_path / "x.blend")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "no take.toml" in bad.stderr and not (tmp_path / "x.blend").exists()
