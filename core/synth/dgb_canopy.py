@@ -7,8 +7,9 @@ inflated shape is a model, not a structural solution:
 * the disk radials keep their constructed length ((D_D - D_V)/2) and lie on a circular arc
   from the inflated vent edge to the inflated disk edge (radius solved per frame, so that
   "breathing" of the radius flattens or deepens the dome instead of stretching the cloth);
-* the gap radials and the band run straight, tilted inward (the band tapers toward the skirt,
-  so the gap shows as a ring from below);
+* the gap radials run straight along the canopy axis and the band tapers slightly inward
+  toward the skirt, so that from the cameras the gap shows as a thin ring of sky between the
+  disk edge and the band (a gap tilted inward by more than ~5 deg would hide it);
 * each gore bulges outward between its two radials by a fixed fraction of the chord;
 * the skirt sits where the suspension lines (length L_S, from the confluence) reach it.
 
@@ -67,8 +68,8 @@ class InflatedShape:
 
     disk_edge_radius: float = 6.91       # radius of the radials at the disk edge (outline ~0.65 D0)
     vent_radius: float = 0.66            # radius of the inflated vent edge
-    gap_inward_deg: float = 25.0         # gap radials: tilt inward from the canopy axis direction
-    band_inward_deg: float = 12.0        # band: tilt inward (the skirt is narrower than the band top)
+    gap_inward_deg: float = 0.0          # gap radials: tilt inward from the canopy axis direction
+    band_inward_deg: float = 4.0         # band: tilt inward (the skirt is narrower than the band top)
     bulge: float = 0.15                  # gore bulge height / chord between radials
     line_diameter: float = 0.010         # suspension lines and gap radials, m
     riser_diameter: float = 0.045
@@ -192,6 +193,15 @@ class CanopyMesh:
     band_top_radials: np.ndarray   # (gores, 3)
     skirt_radials: np.ndarray      # (gores, 3)
     profile: dict
+    cols: int                # vertex columns of both grids (gores * n_across, wrapped)
+    disk_rows: int           # disk vertex (i, j) is i * cols + j (row 0: vent edge)
+    band_rows: int           # band vertex (i, j) is (disk_rows + i) * cols + j (last row: skirt)
+
+    def ring(self, which: str) -> np.ndarray:
+        """Vertex indices of a boundary ring: 'vent', 'disk_edge', 'band_top' or 'skirt'."""
+        row = {"vent": 0, "disk_edge": self.disk_rows - 1, "band_top": self.disk_rows,
+               "skirt": self.disk_rows + self.band_rows - 1}[which]
+        return row * self.cols + np.arange(self.cols)
 
     def vertex_normals(self, vertices: np.ndarray | None = None) -> np.ndarray:
         v = self.vertices if vertices is None else vertices
@@ -220,7 +230,8 @@ def canopy_mesh(dims: DGBDimensions, shape: InflatedShape, scale: float = 1.0) -
     rad = np.arange(G) * na
     return CanopyMesh(vertices=verts, triangles=tris, corner_q=q, corner_s=s, part=part,
                       vent_radials=disk[0, rad], disk_edge_radials=disk[-1, rad],
-                      band_top_radials=band[0, rad], skirt_radials=band[-1, rad], profile=prof)
+                      band_top_radials=band[0, rad], skirt_radials=band[-1, rad], profile=prof,
+                      cols=cols, disk_rows=disk.shape[0], band_rows=band.shape[0])
 
 
 def suspension_lines(mesh: CanopyMesh) -> np.ndarray:
@@ -289,6 +300,18 @@ def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
     return np.fft.irfft2(np.fft.rfft2(img) * transfer, s=(h, w))
 
 
+def _smooth_size(n: int) -> int:
+    """The smallest 5-smooth number >= n (a fast FFT length)."""
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
+
+
 def _noise_field(rng: np.random.Generator, shape: tuple[int, int], sigmas, weights):
     """Unit-variance multi-scale noise, periodic in both directions."""
     total = np.zeros(shape)
@@ -315,12 +338,12 @@ class FabricTexture:
             tone[g] *= 0.7
         self.gore_tone = tone
         self.disk_half = dims.disk_diameter / 2
-        n_disk = int(math.ceil(dims.disk_diameter / self.TEXEL)) + 2
+        n_disk = _smooth_size(int(math.ceil(dims.disk_diameter / self.TEXEL)) + 2)
         self.disk_noise = _noise_field(rng, (n_disk, n_disk), self.SIGMAS, self.WEIGHTS)
         circ = math.pi * dims.disk_diameter
-        n_c = int(math.ceil(circ / self.TEXEL))
-        self.band_texel_c = circ / n_c
-        n_s = int(math.ceil(dims.band_height / self.TEXEL)) + 2
+        n_c = _smooth_size(int(math.ceil(circ / self.TEXEL)))
+        self.band_texel_c = circ / n_c          # a whole number of texels around: the noise wraps
+        n_s = _smooth_size(int(math.ceil(dims.band_height / self.TEXEL)) + 2)
         self.band_noise = _noise_field(rng, (n_s, n_c), self.SIGMAS, self.WEIGHTS)
         # panel seams across the disk gores (s positions), from the vent edge outward
         n_panels = 6
@@ -352,40 +375,40 @@ class FabricTexture:
         return top * (1 - fr) + bot * fr
 
     def albedo(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Brightness (before lighting) at fabric coordinates q (gore coordinate), s (metres)."""
+        """Brightness (before lighting) at fabric coordinates q (gore coordinate), s (metres);
+        1-D arrays."""
         d = self.dims
         G = d.gores
+        q = np.asarray(q, dtype=np.float64).ravel()
+        s = np.asarray(s, dtype=np.float64).ravel()
         g = np.clip(np.floor(q).astype(np.int64), 0, G - 1)
         a = q - g
         theta = 2 * np.pi * q / G
         in_band = s > d.disk_radial_length + 0.5 * d.gap_height
-        out = np.empty(q.shape, dtype=np.float32)
-        # flat layout noise
+        noise = np.empty(q.shape, dtype=np.float32)
         dk = ~in_band
-        if np.any(dk):
+        if np.any(dk):  # disk: noise in the flat (constructed) annulus
             rf = d.vent_diameter / 2 + s[dk]
             x = (rf * np.cos(theta[dk]) + self.disk_half) / self.TEXEL
             y = (rf * np.sin(theta[dk]) + self.disk_half) / self.TEXEL
-            out[dk] = self._bilinear(self.disk_noise, y, x, wrap_cols=False)
-        if np.any(in_band):
+            noise[dk] = self._bilinear(self.disk_noise, y, x, wrap_cols=False)
+        if np.any(in_band):  # band: noise on the unrolled cylinder, wrapped around
             c = (d.disk_diameter / 2) * theta[in_band] / self.band_texel_c
             r = (s[in_band] - d.band_start) / self.TEXEL
-            out[in_band] = self._bilinear(self.band_noise, r, c, wrap_cols=True)
-        value = self.gore_tone[g] * np.clip(1 + self.noise_amplitude * out, 0.3, 1.8)
-        # seams: radial tapes at the gore edges (physical distance in the flat layout)
+            noise[in_band] = self._bilinear(self.band_noise, r, c, wrap_cols=True)
+        value = self.gore_tone[g] * np.clip(1 + self.noise_amplitude * noise, 0.3, 1.8)
+        # radial tapes at the gore edges (physical distance in the flat layout)
         width = np.where(in_band, np.pi * d.disk_diameter / G,
                          2 * np.pi * (d.vent_diameter / 2 + np.minimum(s, d.disk_radial_length)) / G)
         de = np.minimum(a, 1 - a) * width
-        value *= 1 - 0.55 * np.exp(-(de / 0.018) ** 2)
-        # panel seams across the disk gores, vent band, disk-edge tape, band top and skirt tapes
-        seam = np.zeros_like(value)
-        for s0 in self.panel_seams:
-            seam = np.maximum(seam, 0.35 * np.exp(-((s - s0) / 0.014) ** 2))
-        tapes = np.where(in_band,
-                         np.minimum(s - d.band_start, d.radial_length - s),
+        dark = 0.55 * np.exp(-(de / 0.018) ** 2)
+        # panel seams across the disk gores; vent band, disk-edge tape, band top and skirt tapes
+        d_panel = np.abs(s[:, None] - self.panel_seams[None, :]).min(axis=1)
+        seam = np.where(in_band, 0.0, 0.35 * np.exp(-(d_panel / 0.014) ** 2))
+        tapes = np.where(in_band, np.minimum(s - d.band_start, d.radial_length - s),
                          np.minimum(s, d.disk_radial_length - s))
         seam = np.maximum(seam, 0.45 * np.exp(-(np.maximum(tapes, 0) / 0.035) ** 2))
-        return (value * (1 - seam)).astype(np.float32)
+        return (value * (1 - dark) * (1 - seam)).astype(np.float32)
 
 
 # ---- small rotation helpers ----------------------------------------------------------------

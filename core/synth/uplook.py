@@ -3,15 +3,22 @@
     make_uplook_take(out_dir, *, width=480, height=300, n_frames=40, fps=250.0, seed=0,
                      drops_per_camera=2, noise=True) -> Path of take.toml
 
-Three cameras on the instrumentation ring (radius 0.296 m, 120 deg apart, baselines 0.514 m)
-look up the vehicle axis at an inflated 80-gore disk-gap-band parachute (Table 1, D0 = 21.35 m)
-about 45 m away. The footage is ray cast through the TRUE cameras (rays from Camera.unproject,
-so it agrees exactly with the camera model, distortion included); the calibration written
-into the take is what the user believes: cameras 2 and 3 rotated by a few tenths of a degree
-("pose drift", Sec. IV.C). Each camera drops frames (resequencing, Sec. IV.A), every image
-carries the camera's fixed gain pattern (flat-field correction, Sec. IV.A) and 12-bit sensor
-noise, and flat-field cards (gray and white) are written for each camera. Ground truth (true
-cameras, vent centre, projected area, canopy meshes, gain maps, motion) goes to truth/.
+Three cameras on the instrumentation ring (radius 0.296 m, 120 deg apart, baselines 0.513 m)
+look up the vehicle axis at an inflated 80-gore disk-gap-band parachute (Table 1, D0 = 21.35 m,
+projected diameter ~0.65 D0): bridle + riser + suspension lines put the skirt ~44 m up, the
+disk edge ~48 m and the vent ~51 m. The footage is ray cast (open3d, 2x2 supersampling)
+through the TRUE cameras, with rays from Camera.unproject, so it agrees exactly with the
+camera model, distortion included. The canopy, riser and bridle legs are triangle meshes;
+the 80 suspension lines and the gap radials (10 mm cylinders, far thinner than a pixel) are
+drawn analytically: per pixel, the exact distance from its ray to the line's axis gives a
+box-filtered coverage, hidden where fabric is in front.
+
+The calibration written into the take is what the user believes: cameras 2 and 3 rotated by
+a few tenths of a degree ("pose drift", Sec. IV.C). Each camera drops frames (resequencing,
+Sec. IV.A), every image carries the camera's fixed gain pattern (flat-field correction,
+Sec. IV.A) and 12-bit sensor noise, and flat-field cards (gray and white) are written for
+each camera. Ground truth (true cameras, vent centre, projected area, canopy meshes, gain
+maps, motion, recorded frames) goes to truth/, described by truth/truth.toml.
 
 World frame of every file: camera 1 of the calibration (camera 1 at R = I, t = 0). The
 vehicle frame used internally: origin at the ring centre, +z along the vehicle axis toward
@@ -27,6 +34,7 @@ import math
 import os
 import shutil
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,9 +42,9 @@ import numpy as np
 
 from ..camera import Camera, Rig
 from ..errors import InputError
+from ..take import FORMAT, TAKE_FILE
 from . import dgb_canopy as dgb
 
-FORMAT = "chutescope-take/1"
 TRUTH_FORMAT = "chutescope-truth/1"
 CAMERA_NAMES = ("cam1", "cam2", "cam3")
 
@@ -149,8 +157,8 @@ class Motion:
     twist_rate_rad_s: float
 
     @classmethod
-    def from_seed(cls, seed: int) -> "Motion":
-        rng = _rng(seed, 3)
+    def from_seed(cls, seed: int, attempt: int = 0) -> "Motion":
+        rng = _rng(seed, 3, attempt)
         amp = math.radians(rng.uniform(2.0, 3.5))
         return cls(swing_amp_rad=(amp, amp * rng.uniform(0.6, 1.0)), swing_period_s=rng.uniform(1.0, 2.0),
                    swing_phase=rng.uniform(0, 2 * math.pi),
@@ -178,6 +186,51 @@ class Motion:
                          "vent and disk-edge radii scaled by 1 + a sin(2 pi f t + phase_b)"}
 
 
+VENT_CLEARANCE_DEG = 1.1   # vent centre to riser / line confluence, as seen by a camera
+VENT_CLEAR_FRACTION = 0.9  # of all (camera, slot) pairs
+
+
+def vent_clearance_deg(rig: Rig, vents_w: np.ndarray, dims, shape) -> np.ndarray:
+    """(n_cameras, n_slots) angle between each camera's line of sight to the vent centre and
+    the nearest point of the riser (bridle confluence to line confluence, where the lines
+    converge into a dark spot)."""
+    R_wv, t_wv = vehicle_to_world()
+    z_b, z_c = dgb.confluence_heights(dims, shape)
+    riser = np.linspace([0, 0, z_b], [0, 0, z_c], 64) @ R_wv.T + t_wv
+    out = []
+    for cam in rig:
+        to_vent = vents_w - cam.center
+        to_vent /= np.linalg.norm(to_vent, axis=1, keepdims=True)
+        to_riser = riser - cam.center
+        to_riser /= np.linalg.norm(to_riser, axis=1, keepdims=True)
+        cosang = np.clip(to_vent @ to_riser.T, -1, 1)
+        out.append(np.degrees(np.arccos(cosang.max(axis=1))))
+    return np.array(out)
+
+
+def _draw_motion(seed: int, rig: Rig, dims, shape, n_frames: int, fps: float) -> tuple[Motion, int, float]:
+    """The canopy motion for the seed, redrawn (deterministically) until the vent centre is
+    clear of the riser and line confluence in >= 90 % of the camera-slots, so that every
+    camera can track the vent through most of the take (suspension lines still cross it)."""
+    R_wv, t_wv = vehicle_to_world()
+    z_c = dgb.confluence_heights(dims, shape)[1]
+    best = None
+    for attempt in range(64):
+        motion = Motion.from_seed(seed, attempt)
+        vents = []
+        for k in range(n_frames):
+            st = motion.at(k / fps)
+            R_vc = dgb.rotation_from_vector([st["swing"][0], st["swing"][1], 0.0]) @ dgb.rot_z(st["twist"])
+            vent_c = np.array([0.0, 0.0, dgb.meridian(dims, shape, st["scale"])["vent_z"]])
+            vents.append(R_wv @ (np.array([0, 0, z_c]) + R_vc @ vent_c) + t_wv)
+        clear = float((vent_clearance_deg(rig, np.array(vents), dims, shape) >= VENT_CLEARANCE_DEG).mean())
+        if best is None or clear > best[2]:
+            best = (motion, attempt + 1, clear)
+        if clear >= VENT_CLEAR_FRACTION:
+            break
+    return best
+
+
 # ---- scene ------------------------------------------------------------------------------------
 class _Scene:
     """The canopy at one instant, in the world frame."""
@@ -196,6 +249,7 @@ class _Scene:
         self.to_world = to_world
         self.vertices = to_world(self.mesh.vertices)
         self.normals = self.mesh.vertex_normals() @ self.R_wc.T
+        self.corner_normals = self.normals[self.mesh.triangles]      # (T, 3, 3)
         self.vent = to_world(np.array([0.0, 0.0, self.mesh.profile["vent_z"]]))
         self.axis = self.R_wc[:, 2].copy()
         lines = np.concatenate([dgb.suspension_lines(self.mesh), dgb.gap_radials(self.mesh)])
@@ -203,10 +257,14 @@ class _Scene:
 
 
 class _CameraView:
-    """Per-camera precomputation: supersampled rays (exact, from Camera.unproject), the sky
-    behind them, and the pixel-centre rays used for the analytic line coverage."""
+    """Per-camera precomputation: supersampled rays (exact, from Camera.unproject) grouped by
+    pixel, the sky behind them, the pixel-centre rays used for the analytic line coverage,
+    and the pixels where the (static) riser and bridle can appear."""
 
-    def __init__(self, cam: Camera, sky_dir: np.ndarray, s: int = SUPERSAMPLE):
+    def __init__(self, cam: Camera, sky_dir: np.ndarray, hardware: tuple, s: int = SUPERSAMPLE):
+        import cv2
+        import open3d as o3d
+
         self.cam = cam
         self.s = s
         W, H = cam.width, cam.height
@@ -217,88 +275,115 @@ class _CameraView:
         if not np.all(np.isfinite(d)):
             raise InputError("the synthetic lens distortion does not invert over the whole image",
                              camera=cam.name, fix="this is a bug in the synthetic rig")
+        # (H*W, s*s, 3): the subsamples of each pixel together
+        d = d.reshape(H, s, W, s, 3).transpose(0, 2, 1, 3, 4).reshape(H * W, s * s, 3)
         c = cam.center
-        rays = np.concatenate([np.broadcast_to(c, d.shape), d], -1).reshape(-1, 6).astype(np.float32)
-        import open3d as o3d
-
-        self.rays = o3d.core.Tensor(rays)
-        self.sky = (SKY_LEVEL + SKY_GRADIENT * (d @ sky_dir)).reshape(-1).astype(np.float32)
-        pd = d.reshape(H, s, W, s, 3).mean(axis=(1, 3))
+        self.rays = np.concatenate([np.broadcast_to(c, d.shape), d], -1).astype(np.float32)
+        self.sky_sub = (SKY_LEVEL + SKY_GRADIENT * (d @ sky_dir)).astype(np.float32)
+        self.sky = self.sky_sub.mean(axis=1, dtype=np.float64)
+        pd = d.mean(axis=1)
         self.pixel_dirs = pd / np.linalg.norm(pd, axis=-1, keepdims=True)
         self.f = math.sqrt(cam.fx * cam.fy)
+        rt = o3d.t.geometry.RaycastingScene()
+        rt.add_triangles(o3d.core.Tensor(hardware[0]), o3d.core.Tensor(hardware[1]))
+        hit = np.isfinite(rt.cast_rays(o3d.core.Tensor(self.rays.reshape(-1, 6)))["t_hit"].numpy())
+        hit = hit.reshape(H, W, s * s).any(axis=2).astype(np.uint8)
+        self.hardware_mask = cv2.dilate(hit, np.ones((5, 5), np.uint8)).astype(bool)
+
+    def pixels_to_cast(self, points: np.ndarray) -> np.ndarray:
+        """Flat indices of the pixels whose rays may hit the scene: the box around the
+        projected points (canopy vertices) and the hardware pixels."""
+        W, H = self.cam.width, self.cam.height
+        m = self.hardware_mask.copy()
+        uv = self.cam.project(points)
+        uv = uv[np.all(np.isfinite(uv), axis=1)]
+        if len(uv):
+            x0, y0 = np.floor(uv.min(0) - 2).astype(int)
+            x1, y1 = np.ceil(uv.max(0) + 2).astype(int)
+            m[max(y0, 0):max(min(y1, H - 1) + 1, 0), max(x0, 0):max(min(x1, W - 1) + 1, 0)] = True
+        return np.flatnonzero(m)
 
 
 def _line_transmission(view: _CameraView, segments: np.ndarray, diameter: float,
                        depth_sub: np.ndarray) -> np.ndarray:
     """Fraction of each pixel NOT covered by thin lines (cylinders of the given diameter),
-    computed analytically per pixel (box-filtered width), hidden where fabric is in front."""
+    computed analytically per pixel (box-filtered width), hidden where fabric is in front.
+    depth_sub: (H*W, s*s) ray distance of the surface behind each subsample (inf for sky)."""
     import cv2
 
     cam, f = view.cam, view.f
     W, H = cam.width, cam.height
-    T = np.ones((H, W), dtype=np.float64)
     c = cam.center
-    lin = np.linspace(0.0, 1.0, 48)[:, None]
-    for P0, P1 in segments:
-        pts = P0 + (P1 - P0) * lin
-        zc = cam.world_to_camera(pts)[:, 2]
-        ok = zc > 0.05
-        if not np.any(ok):
-            continue
-        uv = cam.project(pts[ok])
-        good = np.all(np.isfinite(uv), axis=1)
-        uv, z = uv[good], zc[ok][good]
-        if len(uv) < 2:
-            continue
-        margin = 0.5 * diameter * f / z.min() + 2.0
-        x0, y0 = np.floor(uv.min(0) - margin).astype(int)
-        x1, y1 = np.ceil(uv.max(0) + margin).astype(int)
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
+    n_s = 48
+    lin = np.linspace(0.0, 1.0, n_s)[None, :, None]
+    pts = (segments[:, :1] + (segments[:, 1:] - segments[:, :1]) * lin).reshape(-1, 3)
+    zc = cam.world_to_camera(pts)[:, 2].reshape(-1, n_s)
+    uv_all = cam.project(pts).reshape(-1, n_s, 2)
+    ok = (zc > 0.05) & np.all(np.isfinite(uv_all), axis=2)
+    uvm = np.where(ok[..., None], uv_all, np.nan)
+    with np.errstate(invalid="ignore"):
+        zmin = np.nanmin(np.where(ok, zc, np.nan), axis=1)
+        margin = 0.5 * diameter * f / zmin + 1.5
+        lo = np.floor(np.nanmin(uvm, axis=1) - margin[:, None])
+        hi = np.ceil(np.nanmax(uvm, axis=1) + margin[:, None])
+    usable = (ok.sum(axis=1) >= 2) & np.all(np.isfinite(lo), axis=1) & np.all(np.isfinite(hi), axis=1)
+    pix, seg = [], []
+    for i in np.flatnonzero(usable):
+        x0, y0 = max(int(lo[i, 0]), 0), max(int(lo[i, 1]), 0)
+        x1, y1 = min(int(hi[i, 0]), W - 1), min(int(hi[i, 1]), H - 1)
         if x1 < x0 or y1 < y0:
             continue
         mask = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
-        poly = np.round((uv - [x0, y0]) * 16).astype(np.int32)
-        cv2.polylines(mask, [poly], False, 1, thickness=int(math.ceil(2 * margin)), lineType=cv2.LINE_8, shift=4)
+        poly = np.round((uv_all[i][ok[i]] - (x0, y0)) * 16).astype(np.int32)
+        cv2.polylines(mask, [poly], False, 1, thickness=int(math.ceil(2 * margin[i])), lineType=cv2.LINE_8, shift=4)
         yy, xx = np.nonzero(mask)
-        if yy.size == 0:
-            continue
-        yy += y0
-        xx += x0
-        d = view.pixel_dirs[yy, xx]
-        u = P1 - P0
-        w0 = c - P0
-        a = u @ u
-        b = d @ u
-        e = d @ w0
-        dd = u @ w0
-        sig = np.clip((dd - e * b) / np.maximum(a - b * b, 1e-18), 0.0, 1.0)
-        tau = np.maximum(sig * b - e, 1e-6)
-        delta = np.linalg.norm(w0 + tau[:, None] * d - sig[:, None] * u, axis=1)
-        dpx = delta * f / tau
-        wpx = diameter * f / tau
-        cov = np.clip(np.minimum(dpx + wpx / 2, 0.5) - np.maximum(dpx - wpx / 2, -0.5), 0.0, 1.0)
-        front = (depth_sub[yy, :, xx, :] > tau[:, None, None] - 0.02).mean(axis=(1, 2))
-        T[yy, xx] *= 1.0 - cov * front
-    return T
+        pix.append((yy + y0) * W + (xx + x0))
+        seg.append(np.full(yy.size, i))
+    if not pix:
+        return np.ones(H * W)
+    pix = np.concatenate(pix)
+    seg = np.concatenate(seg)
+    d = view.pixel_dirs[pix]
+    P0 = segments[seg, 0]
+    u = segments[seg, 1] - P0
+    w0 = c - P0
+    a = np.einsum("ij,ij->i", u, u)
+    b = np.einsum("ij,ij->i", d, u)
+    e = np.einsum("ij,ij->i", d, w0)
+    dd = np.einsum("ij,ij->i", u, w0)
+    sig = np.clip((dd - e * b) / np.maximum(a - b * b, 1e-18), 0.0, 1.0)
+    tau = np.maximum(sig * b - e, 1e-6)
+    delta = np.linalg.norm(w0 + tau[:, None] * d - sig[:, None] * u, axis=1)
+    dpx = delta * f / tau
+    wpx = diameter * f / tau
+    cov = np.clip(np.minimum(dpx + wpx / 2, 0.5) - np.maximum(dpx - wpx / 2, -0.5), 0.0, 1.0)
+    cov *= (depth_sub[pix] > tau[:, None] - 0.02).mean(axis=1)
+    keep = cov > 0
+    log_t = np.bincount(pix[keep], weights=np.log1p(-np.minimum(cov[keep], 1 - 1e-12)), minlength=H * W)
+    return np.exp(log_t)
 
 
 def _render(view: _CameraView, scene_rt, scene: _Scene, ids: dict, tex: dgb.FabricTexture,
             light: np.ndarray, shape: dgb.InflatedShape) -> np.ndarray:
     """Radiance image (H, W) in [0, 1] of one camera."""
-    cam, s = view.cam, view.s
+    import open3d as o3d
+
+    cam, ss = view.cam, view.s * view.s
     W, H = cam.width, cam.height
-    ans = scene_rt.cast_rays(view.rays)
+    P = view.pixels_to_cast(scene.vertices)
+    ans = scene_rt.cast_rays(o3d.core.Tensor(np.ascontiguousarray(view.rays[P]).reshape(-1, 6)))
     t_hit = ans["t_hit"].numpy()
     gid = ans["geometry_ids"].numpy()
-    rad = view.sky.copy()
+    rad = view.sky_sub[P].reshape(-1)
     hit = gid == ids["canopy"]
     if np.any(hit):
         tri = ans["primitive_ids"].numpy()[hit].astype(np.int64)
         uv = ans["primitive_uvs"].numpy()[hit].astype(np.float64)
         w = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
-        q = (w * scene.mesh.corner_q[tri]).sum(1)
-        sc = (w * scene.mesh.corner_s[tri]).sum(1)
-        n = (w[..., None] * scene.normals[scene.mesh.triangles[tri]]).sum(1)
+        q = np.einsum("ij,ij->i", w, scene.mesh.corner_q[tri])
+        sc = np.einsum("ij,ij->i", w, scene.mesh.corner_s[tri])
+        cn = scene.corner_normals[tri]
+        n = w[:, 0:1] * cn[:, 0] + w[:, 1:2] * cn[:, 1] + w[:, 2:3] * cn[:, 2]
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         shade = 0.55 + 0.45 * np.abs(n @ light)
         rad[hit] = tex.albedo(q, sc) * shade
@@ -306,10 +391,12 @@ def _render(view: _CameraView, scene_rt, scene: _Scene, ids: dict, tex: dgb.Fabr
     if np.any(hw):
         n = ans["primitive_normals"].numpy()[hw].astype(np.float64)
         rad[hw] = HARDWARE_RADIANCE[0] + HARDWARE_RADIANCE[1] * np.abs(n @ light)
-    img = rad.reshape(H, s, W, s).mean(axis=(1, 3), dtype=np.float64)
-    depth = np.where(np.isfinite(t_hit), t_hit, np.inf).reshape(H, s, W, s)
+    img = view.sky.copy()
+    img[P] = rad.reshape(-1, ss).mean(axis=1, dtype=np.float64)
+    depth = np.full((H * W, ss), np.inf)
+    depth[P] = np.where(np.isfinite(t_hit), t_hit, np.inf).reshape(-1, ss)
     T = _line_transmission(view, scene.lines, shape.line_diameter, depth)
-    return T * img + (1 - T) * LINE_RADIANCE
+    return (T * img + (1 - T) * LINE_RADIANCE).reshape(H, W)
 
 
 # ---- sensor -----------------------------------------------------------------------------------
@@ -386,26 +473,44 @@ def choose_drops(n_frames: int, drops: int, n_cams: int, seed: int) -> list[list
 
 
 # ---- area -------------------------------------------------------------------------------------
-def projected_area(vertices: np.ndarray, triangles: np.ndarray, part: np.ndarray,
-                   axis_R: np.ndarray) -> tuple[float, float]:
-    """(area inside the outer outline, area of the union) of the mesh projected onto the
-    plane normal to axis_R[2] (axis_R rows: plane x, plane y, normal)."""
+def _union_of_triangles(xy_tri: np.ndarray):
+    """Exact union of 2D triangles (N, 3, 2): a coverage union when they do not overlap
+    (then the areas add up), otherwise a full union."""
+    import shapely
+
+    polys = shapely.polygons(xy_tri)
+    areas = shapely.area(polys)
+    keep = areas > 1e-12
+    polys, total = polys[keep], areas[keep].sum()
+    if len(polys) == 0:
+        return shapely.Polygon()
+    cu = shapely.coverage_union_all(polys)
+    if shapely.is_valid(cu) and abs(cu.area - total) <= 1e-9 * total:
+        return cu
+    return shapely.union_all(polys)
+
+
+def projected_area(mesh: dgb.CanopyMesh, vertices: np.ndarray, axis_R: np.ndarray) -> tuple[float, float]:
+    """(area inside the outer outline, area of the union) of the canopy mesh (vertices in
+    the world frame) projected onto the plane normal to axis_R[2] (axis_R rows: plane x,
+    plane y, normal). Exact for the mesh: when every disk triangle keeps its orientation in
+    the projection (no fold) the disk's projection is the region between its projected
+    boundary rings; otherwise, and always for the band, it is the union of the triangles."""
     import shapely
 
     xy = (vertices @ axis_R.T)[:, :2]
-    polys = shapely.polygons(xy[triangles])
-    areas = shapely.area(polys)
-    pieces = []
-    for p in np.unique(part):
-        sel = (part == p) & (areas > 1e-12)
-        if not np.any(sel):
-            continue
-        cu = shapely.coverage_union_all(polys[sel])
-        # a coverage union is exact only for triangles that do not overlap: then the areas add up
-        if not (shapely.is_valid(cu) and abs(cu.area - areas[sel].sum()) <= 1e-9 * areas[sel].sum()):
-            cu = shapely.union_all(polys[sel])
-        pieces.append(cu)
-    union = shapely.union_all(pieces)
+    tri = xy[mesh.triangles]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    disk = mesh.part == dgb.DISK
+    disk_geom = None
+    if np.all(signed[disk] > 0) or np.all(signed[disk] < 0):
+        g = shapely.Polygon(xy[mesh.ring("disk_edge")], [xy[mesh.ring("vent")]])
+        if g.is_valid:
+            disk_geom = g
+    if disk_geom is None:
+        disk_geom = _union_of_triangles(tri[disk])
+    union = shapely.union(disk_geom, _union_of_triangles(tri[~disk]))
     geoms = list(getattr(union, "geoms", [union]))
     filled = sum(shapely.Polygon(g.exterior).area for g in geoms if g.geom_type == "Polygon")
     return float(filled), float(union.area)
@@ -458,6 +563,12 @@ def _check_args(width, height, n_frames, fps, seed, drops_per_camera):
         bad(f"drops_per_camera must be a whole number >= 0, got {drops_per_camera!r}", "give e.g. 2")
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: int = 40,
                      fps: float = 250.0, seed: int = 0, drops_per_camera: int = 2,
                      noise: bool = True) -> Path:
@@ -475,6 +586,7 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+        os.chmod(tmp, 0o777 & ~_umask())   # mkdtemp makes it private; the take is an ordinary folder
     except OSError as e:
         raise InputError(f"cannot create the output folder: {e.strerror or e}", path=out,
                          fix="choose a folder you can write to") from e
@@ -487,7 +599,7 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out / "take.toml"
+    return out / TAKE_FILE
 
 
 def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_per_camera, noise) -> None:
@@ -498,7 +610,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     dims, shape = dgb.DGBDimensions(), dgb.InflatedShape()
     true_rig = aspire_rig(width, height, seed)
     believed, drift = drift_rig(true_rig, seed)
-    motion = Motion.from_seed(seed)
+    motion, motion_draws, clear_fraction = _draw_motion(seed, true_rig, dims, shape, n_frames, fps)
     tex = dgb.FabricTexture(dims, _rng(seed, 4))
     lrng = _rng(seed, 10)
     R_wv, t_wv = vehicle_to_world()
@@ -527,7 +639,8 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     recorded = {n: [k for k in range(n_frames) if k not in dropped[n]] for n in names}
     frame_of = {n: {k: i for i, k in enumerate(recorded[n])} for n in names}
 
-    views = [_CameraView(cam, sky_dir) for cam in true_rig]
+    with ThreadPoolExecutor(max_workers=len(names)) as pool:
+        views = list(pool.map(lambda cam: _CameraView(cam, sky_dir, (hw_w, hw_t.astype(np.uint32))), true_rig))
     gains = [gain_pattern(cam, seed, i) for i, cam in enumerate(true_rig)]
 
     # flat-field cards
@@ -549,29 +662,36 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
         flat_entries[cam.name] = entry
 
     vent_rows, area_rows, motion_rows = [], [], []
-    for k in range(n_frames):
-        t = float(slot_t[k])
-        sc = _Scene(dims, shape, motion, t, R_wv, t_wv, confluence_v)
-        rt = o3d.t.geometry.RaycastingScene()
-        ids = {"canopy": rt.add_triangles(o3d.core.Tensor(sc.vertices.astype(np.float32)),
-                                          o3d.core.Tensor(sc.mesh.triangles.astype(np.uint32))),
-               "hardware": rt.add_triangles(o3d.core.Tensor(hw_w), o3d.core.Tensor(hw_t.astype(np.uint32)))}
-        for i, (view, g) in enumerate(zip(views, gains)):
-            name = view.cam.name
-            if k in dropped[name]:
-                continue
-            radiance = _render(view, rt, sc, ids, tex, light, shape)
-            img = _expose(radiance, g, _rng(seed, 8, i, k) if noise else None)
-            _write_png(root / "footage" / name / f"{frame_of[name][k]:06d}.png", img)
-        _write_ply(root / "truth" / "canopy" / f"{k:06d}.ply", sc.vertices, sc.mesh.triangles)
-        a_fill, a_union = projected_area(sc.vertices, sc.mesh.triangles, sc.mesh.part, R_rig)
-        vent_rows.append([str(k), f"{t:.9f}", *(f"{v:.6f}" for v in sc.vent)])
-        area_rows.append([str(k), f"{t:.9f}", f"{a_fill:.6f}", f"{a_union:.6f}"])
-        st = sc.state
-        tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(sc.axis @ R_rig[2])))))
-        motion_rows.append([str(k), f"{t:.9f}", f"{st['scale']:.9f}", f"{math.degrees(st['twist']):.6f}",
-                            f"{math.degrees(st['swing'][0]):.6f}", f"{math.degrees(st['swing'][1]):.6f}",
-                            *(f"{v:.9f}" for v in sc.axis), f"{tilt:.6f}"])
+    with ThreadPoolExecutor(max_workers=len(names)) as pool:
+        for k in range(n_frames):
+            t = float(slot_t[k])
+            sc = _Scene(dims, shape, motion, t, R_wv, t_wv, confluence_v)
+            rt = o3d.t.geometry.RaycastingScene()
+            ids = {"canopy": rt.add_triangles(o3d.core.Tensor(sc.vertices.astype(np.float32)),
+                                              o3d.core.Tensor(sc.mesh.triangles.astype(np.uint32))),
+                   "hardware": rt.add_triangles(o3d.core.Tensor(hw_w), o3d.core.Tensor(hw_t.astype(np.uint32)))}
+            # commit the scene (the BVH is built on the first cast) before threads share it
+            rt.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32)))
+
+            def shoot(i, k=k, sc=sc, rt=rt, ids=ids):
+                view = views[i]
+                radiance = _render(view, rt, sc, ids, tex, light, shape)
+                img = _expose(radiance, gains[i], _rng(seed, 8, i, k) if noise else None)
+                _write_png(root / "footage" / view.cam.name / f"{frame_of[view.cam.name][k]:06d}.png", img)
+
+            # the cameras of one slot render in parallel; each result depends only on (seed, camera, slot)
+            jobs = [pool.submit(shoot, i) for i, n in enumerate(names) if k not in dropped[n]]
+            _write_ply(root / "truth" / "canopy" / f"{k:06d}.ply", sc.vertices, sc.mesh.triangles)
+            a_fill, a_union = projected_area(sc.mesh, sc.vertices, R_rig)
+            vent_rows.append([str(k), f"{t:.9f}", *(f"{v:.6f}" for v in sc.vent)])
+            area_rows.append([str(k), f"{t:.9f}", f"{a_fill:.6f}", f"{a_union:.6f}"])
+            st = sc.state
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(sc.axis @ R_rig[2])))))
+            motion_rows.append([str(k), f"{t:.9f}", f"{st['scale']:.9f}", f"{math.degrees(st['twist']):.6f}",
+                                f"{math.degrees(st['swing'][0]):.6f}", f"{math.degrees(st['swing'][1]):.6f}",
+                                *(f"{v:.9f}" for v in sc.axis), f"{tilt:.6f}"])
+            for job in jobs:
+                job.result()
 
     # time base
     for n in names:
@@ -648,7 +768,11 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
                       "disk_edge_height_m": float(z_c + prof["disk_edge_z"]),
                       "skirt_height_m": float(z_c + prof["skirt_z"]),
                       "skirt_radius_m": prof["skirt_radius"]},
-        "motion": motion.as_dict(),
+        "motion": {**motion.as_dict(), "draws": motion_draws, "vent_clear_fraction": clear_fraction,
+                   "vent_clearance_deg": VENT_CLEARANCE_DEG,
+                   "selection": "parameters redrawn from the seed until the vent centre is at least "
+                                "vent_clearance_deg from the riser and line confluence in >= 90 % of the "
+                                "camera-slots (vent_clear_fraction is the fraction reached)"},
         "texture": tex.as_dict(),
         "sensor": {"bit_depth": 12, "full_scale_dn": FULL_SCALE, "black_level_dn": 0,
                    "exposure_dn": EXPOSURE_DN, "shot_noise_dn_per_e": CONVERSION_DN_PER_E,
@@ -663,8 +787,8 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     cams = []
     for n in names:
         cams.append({"name": n, "source": f"footage/{n}", "timestamps": f"footage/{n}_timestamps.csv",
-                     "offset_s": 0.0, "flat_field": flat_entries[n]})
-    _write_toml(root / "take.toml", {
+                     "offset_s": 0.0, "bit_depth": 12, "flat_field": flat_entries[n]})
+    _write_toml(root / TAKE_FILE, {
         "format": FORMAT,
         "take": {"name": "synthetic-uplook", "fps": fps, "calibration": "calibration.toml",
                  "calibration_format": "anipose", "calibration_units": "m"},
