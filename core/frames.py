@@ -34,10 +34,22 @@ class FrameSource:
     height: int
     camera: str | None = None
     fps: float | None = None
+    dtype: np.dtype
 
-    def __init__(self, cache_frames: int = 8):
+    def __init__(self, cache_frames: int = 8, bit_depth: int | None = None):
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_frames = cache_frames
+        self._bit_depth = bit_depth
+
+    @property
+    def bit_depth(self) -> int:
+        """Significant bits per sample: as the take says (e.g. 12-bit data in 16-bit PNG), else the
+        sample type's."""
+        return self._bit_depth or 8 * np.dtype(self.dtype).itemsize
+
+    @property
+    def full_scale(self) -> float:
+        return float(2 ** self.bit_depth - 1)
 
     def __len__(self) -> int:
         return self.n_frames
@@ -82,8 +94,9 @@ class ImageSequenceSource(FrameSource):
 
     kind = "images"
 
-    def __init__(self, path: str | Path, camera: str | None = None, cache_frames: int = 8):
-        super().__init__(cache_frames)
+    def __init__(self, path: str | Path, camera: str | None = None, cache_frames: int = 8,
+                 bit_depth: int | None = None):
+        super().__init__(cache_frames, bit_depth)
         self.path = Path(path)
         self.camera = camera
         if any(ch in str(path) for ch in "*?["):
@@ -132,10 +145,11 @@ class VideoSource(FrameSource):
 
     kind = "video"
 
-    def __init__(self, path: str | Path, camera: str | None = None, cache_frames: int = 8):
+    def __init__(self, path: str | Path, camera: str | None = None, cache_frames: int = 8,
+                 bit_depth: int | None = None):
         import cv2
 
-        super().__init__(cache_frames)
+        super().__init__(cache_frames, bit_depth)
         self.path = Path(path)
         self.camera = camera
         if not self.path.is_file():
@@ -175,25 +189,28 @@ class VideoSource(FrameSource):
         self._cap.release()
 
 
-def open_source(path: str | Path, camera: str | None = None, cache_frames: int = 8) -> FrameSource:
+def open_source(path: str | Path, camera: str | None = None, cache_frames: int = 8,
+                bit_depth: int | None = None) -> FrameSource:
     """Open a video file or an image sequence (folder or glob) as a FrameSource."""
     p = Path(path)
     if p.suffix.lower() in VIDEO_SUFFIXES:
-        return VideoSource(p, camera=camera, cache_frames=cache_frames)
+        return VideoSource(p, camera=camera, cache_frames=cache_frames, bit_depth=bit_depth)
     if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES:
         raise InputError("a single image is not a frame source", path=p, camera=camera,
                          fix="give the folder that holds the camera's frames")
     if p.is_file():
         raise InputError(f"unknown frame source type {p.suffix!r}", path=p, camera=camera,
                          fix=f"use a video ({', '.join(VIDEO_SUFFIXES)}) or a folder of images")
-    return ImageSequenceSource(p, camera=camera, cache_frames=cache_frames)
+    return ImageSequenceSource(p, camera=camera, cache_frames=cache_frames, bit_depth=bit_depth)
 
 
-def to_float(frame: np.ndarray) -> np.ndarray:
-    """Intensity as float32 in [0, 1] whatever the bit depth; colour becomes luminance."""
+def to_float(frame: np.ndarray, full_scale: float | None = None) -> np.ndarray:
+    """Intensity as float32 with full scale at 1 (full_scale: the source's, e.g. 4095 for
+    12-bit data; default the sample type's); colour becomes luminance."""
     import cv2
 
     if frame.ndim == 3:
         frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(frame.dtype, 1.0)
-    return frame.astype(np.float32) / np.float32(scale)
+    if full_scale is None:
+        full_scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(frame.dtype, 1.0)
+    return frame.astype(np.float32) / np.float32(full_scale)

@@ -14,6 +14,7 @@ Schema (format "chutescope-take/1"); paths are relative to the take folder unles
     source = "footage/cam1"           # video file, image folder or glob
     timestamps = "footage/cam1.csv"   # optional: frame,time_s
     offset_s = 0.0                    # optional constant time offset
+    bit_depth = 12                    # optional: significant bits of the samples (12-bit data in 16-bit PNG)
     flat_field = { gray = [...], white = [...] }   # optional flat-field card images
     [ground_truth]                    # optional (synthetic takes)
     path = "truth/truth.toml"
@@ -42,6 +43,7 @@ class CameraEntry:
     timestamps: Path | None = None
     offset_s: float = 0.0
     flat_field: dict[str, list[Path]] = field(default_factory=dict)
+    bit_depth: int | None = None
 
 
 @dataclass
@@ -85,7 +87,7 @@ class Take:
 
     @cached_property
     def sources(self) -> dict[str, FrameSource]:
-        return {c.name: open_source(c.source, camera=c.name) for c in self.cameras}
+        return {c.name: open_source(c.source, camera=c.name, bit_depth=c.bit_depth) for c in self.cameras}
 
     @cached_property
     def time_base(self) -> TimeBase:
@@ -158,9 +160,12 @@ def load_take(path: str | Path) -> Take:
             raise InputError(f"[[camera]] number {i + 1} needs 'name' and 'source'", path=file)
         flat = {kind: [_resolve(root, f) for f in (files if isinstance(files, list) else [files])]
                 for kind, files in cam.get("flat_field", {}).items()}
+        bit_depth = cam.get("bit_depth")
+        if bit_depth is not None and (not isinstance(bit_depth, int) or not 1 <= bit_depth <= 16):
+            raise InputError(f"camera {cam['name']!r}: bit_depth {bit_depth!r} must be an integer 1..16", path=file)
         entries.append(CameraEntry(name=str(cam["name"]), source=_resolve(root, cam["source"]),
                                    timestamps=_resolve(root, cam.get("timestamps")),
-                                   offset_s=float(cam.get("offset_s", 0.0)), flat_field=flat))
+                                   offset_s=float(cam.get("offset_s", 0.0)), flat_field=flat, bit_depth=bit_depth))
     names = [e.name for e in entries]
     if len(set(names)) != len(names):
         raise InputError(f"camera names repeat: {names}", path=file, fix="give each camera its own name")
@@ -195,6 +200,8 @@ def take_document(take: Take) -> dict:
             entry["timestamps"] = _relative(take.root, c.timestamps)
         if c.offset_s:
             entry["offset_s"] = float(c.offset_s)
+        if c.bit_depth:
+            entry["bit_depth"] = int(c.bit_depth)
         if c.flat_field:
             entry["flat_field"] = {k: [_relative(take.root, f) for f in v] for k, v in c.flat_field.items()}
         cams.append(entry)

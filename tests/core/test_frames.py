@@ -81,3 +81,14 @@ def test_missing_and_corrupt_inputs_name_the_file(tmp_path):
     with pytest.raises(InputError, match="no images"):
         (tmp_path / "empty").mkdir()
         open_source(tmp_path / "empty")
+
+
+def test_bit_depth_sets_full_scale(tmp_path):
+    from chutescope.core.frames import to_float
+
+    cv2.imwrite(str(tmp_path / "0.png"), np.full((4, 4), 4095, np.uint16))
+    plain = open_source(tmp_path)
+    twelve = open_source(tmp_path, bit_depth=12)
+    assert (plain.bit_depth, twelve.bit_depth, twelve.full_scale) == (16, 12, 4095.0)
+    assert to_float(twelve.read(0), twelve.full_scale).max() == 1.0
+    assert to_float(plain.read(0)).max() == pytest.approx(4095 / 65535)
