@@ -282,14 +282,18 @@ class Rig:
         return np.asarray(X, dtype=float) @ R + origin
 
     def relative_to_first(self) -> list[dict]:
-        """Distance and baseline direction angle of each camera to camera 1 (paper Table 4).
+        """Distance d and baseline angle θ of each camera to camera 1 (the paper's Table 4).
 
-        The angle is that of the baseline 1->N about camera 1's optical axis, measured from
-        camera 1's +x axis toward its +y axis, in degrees."""
+        θ is the angle of the baseline line in camera 1's image plane, from camera 1's +x axis
+        toward +y, folded into (−90°, 90°] (a line, not a direction): on the ASPIRE ring it
+        gives the paper's +60° and −60° for cameras 2 and 3."""
         first = self.cameras[0]
         rows = []
         for cam in self.cameras:
             b = first.R @ (cam.center - first.center)
-            rows.append({"name": cam.name, "distance_m": float(np.linalg.norm(b)),
-                         "angle_deg": float(np.degrees(np.arctan2(b[1], b[0]))) if np.linalg.norm(b[:2]) > 0 else 0.0})
+            angle = float(np.degrees(np.arctan2(b[1], b[0]))) if np.linalg.norm(b[:2]) > 0 else 0.0
+            angle = (angle + 90.0) % 180.0 - 90.0
+            if angle == -90.0:
+                angle = 90.0
+            rows.append({"name": cam.name, "distance_m": float(np.linalg.norm(b)), "angle_deg": angle})
         return rows
