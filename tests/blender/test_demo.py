@@ -1,7 +1,9 @@
 """The main job end to end at CI size: synthetic take -> checked time base -> .blend whose
 cameras show the synthetic footage, in sync across the dropped frames."""
+import csv
 import os
 
+import cv2
 import numpy as np
 import pytest
 
@@ -36,4 +38,32 @@ def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
                 assert target == os.path.realpath(take.sources[name].files[i])
             else:
                 assert target.endswith("_missing.png")
+    # The Blender camera and its background register: the true vent centre, projected through the
+    # Blender camera (pinhole) and distorted by the calibration, falls in the bright vent hole of
+    # the footage frame Blender shows (the calibration's small drift stays inside the hole).
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    from chutescope.core.blender_camera import camera_view_to_pixels
+
+    vent = {int(r["frame"]): [float(r[a]) for a in "xyz"]
+            for r in csv.DictReader(open(take.root / "truth" / "vent.csv"))}
+    hits = total = 0
+    for c, name in enumerate(tb.camera_names):
+        cam = take.rig[name]
+        for k in range(tb.n_sets):
+            scene.frame_set(k)
+            ndc = np.array(world_to_camera_view(scene, cams[name], Vector(vent[k])))[:2]
+            pinhole_px = camera_view_to_pixels(ndc, cam.width, cam.height)
+            u, v = cam.normalized_to_pixels(cam.distort_normalized(cam.copy(dist=np.zeros(5))
+                                                                   .pixels_to_normalized(pinhole_px)))
+            folder = os.path.dirname(bpy.path.abspath(cams[name].data.background_images[0].clip.filepath))
+            img = cv2.imread(os.path.join(folder, f"{k:06d}.png"), cv2.IMREAD_UNCHANGED).astype(float)
+            if tb.frame_index[c, k] < 0:
+                continue
+            around = img[max(0, int(v) - 12):int(v) + 13, max(0, int(u) - 12):int(u) + 13]
+            hits += img[int(round(v)), int(round(u))] > 1.3 * np.median(around)
+            total += 1
+    print(f"vent through Blender cameras lands on the vent hole in {hits}/{total} frames")
+    assert total == tb.frame_index.size - 6 and hits >= 0.75 * total
     bpy.ops.wm.read_homefile(use_empty=True)
