@@ -71,3 +71,19 @@ def rodrigues_from_rotation(R) -> np.ndarray:
     if n == 0.0:
         return np.zeros(3)
     return v * (2 * math.atan2(n, w) / n)
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation by angle a (radians) about the x axis."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])

@@ -409,30 +409,3 @@ class FabricTexture:
                          np.minimum(s, d.disk_radial_length - s))
         seam = np.maximum(seam, 0.45 * np.exp(-(np.maximum(tapes, 0) / 0.035) ** 2))
         return (value * (1 - dark) * (1 - seam)).astype(np.float32)
-
-
-# ---- small rotation helpers ----------------------------------------------------------------
-def rotation_from_vector(rvec) -> np.ndarray:
-    """Rodrigues vector (axis * angle, radians) -> rotation matrix."""
-    r = np.asarray(rvec, dtype=float).reshape(3)
-    th = float(np.linalg.norm(r))
-    if th < 1e-300:
-        return np.eye(3)
-    k = r / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * (Kx @ Kx)
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..camera import Camera, Rig
 from ..errors import InputError
+from ..rotation import rot_x, rot_y, rot_z, rotation_from_rodrigues
 from ..take import FORMAT, TAKE_FILE
 from . import dgb_canopy as dgb
 
@@ -131,7 +132,7 @@ def drift_rig(rig: Rig, seed: int = 0) -> tuple[Rig, dict]:
                                                                  "roll_deg": 0.0, "angle_deg": 0.0}}
     for cam in rig.cameras[1:]:
         pyr = rng.uniform(0.1, 0.4, 3) * rng.choice([-1.0, 1.0], 3)
-        Rd = dgb.rot_x(math.radians(pyr[0])) @ dgb.rot_y(math.radians(pyr[1])) @ dgb.rot_z(math.radians(pyr[2]))
+        Rd = rot_x(math.radians(pyr[0])) @ rot_y(math.radians(pyr[1])) @ rot_z(math.radians(pyr[2]))
         R = Rd @ cam.R
         cams.append(cam.copy(R=R, t=-R @ cam.center))
         angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(Rd) - 1) / 2))))
@@ -220,7 +221,7 @@ def _draw_motion(seed: int, rig: Rig, dims, shape, n_frames: int, fps: float) ->
         vents = []
         for k in range(n_frames):
             st = motion.at(k / fps)
-            R_vc = dgb.rotation_from_vector([st["swing"][0], st["swing"][1], 0.0]) @ dgb.rot_z(st["twist"])
+            R_vc = rotation_from_rodrigues([st["swing"][0], st["swing"][1], 0.0]) @ rot_z(st["twist"])
             vent_c = np.array([0.0, 0.0, dgb.meridian(dims, shape, st["scale"])["vent_z"]])
             vents.append(R_wv @ (np.array([0, 0, z_c]) + R_vc @ vent_c) + t_wv)
         clear = float((vent_clearance_deg(rig, np.array(vents), dims, shape) >= VENT_CLEARANCE_DEG).mean())
@@ -239,7 +240,7 @@ class _Scene:
         st = motion.at(t)
         self.state = st
         self.mesh = dgb.canopy_mesh(dims, shape, st["scale"])
-        R_vc = dgb.rotation_from_vector([st["swing"][0], st["swing"][1], 0.0]) @ dgb.rot_z(st["twist"])
+        R_vc = rotation_from_rodrigues([st["swing"][0], st["swing"][1], 0.0]) @ rot_z(st["twist"])
         self.R_wc = R_wv @ R_vc
         self.o_w = R_wv @ confluence_v + t_wv
 
