@@ -3,7 +3,8 @@
 Blender plays a clip frame after frame; a camera that dropped a frame would slide out of
 step with the others from then on. So each camera gets a folder whose file number k is the
 camera's frame of set k: a link to the original file (nothing is copied for image
-sequences), a decoded frame for videos that need re-timing, or a grey "missing" card where
+sequences), a decoded frame for videos that need re-timing (and an 8-bit display frame for
+data that fills only part of its sample type, e.g. 12-bit in 16-bit PNG), or a grey "missing" card where
 the time base has no frame for the camera. A video whose frames map to sets by a constant
 shift is used as it is.
 """
@@ -40,6 +41,11 @@ def _missing_card(width: int, height: int, dtype, channels: int) -> np.ndarray:
     cv2.putText(card, "MISSING", (int(width * 0.25), int(height * 0.55)), cv2.FONT_HERSHEY_SIMPLEX,
                 2 * scale, (peak // 2,) * max(1, channels), max(1, int(3 * scale)))
     return card
+
+
+def display_frame(frame: np.ndarray, full_scale: float) -> np.ndarray:
+    """8-bit frame for display, full scale at 255."""
+    return np.clip(frame.astype(np.float32) * np.float32(255.0 / full_scale) + 0.5, 0, 255).astype(np.uint8)
 
 
 def _link(src: Path, dst: Path, target: Path | None = None) -> None:
@@ -81,18 +87,23 @@ def prepare_aligned_footage(take: Take, out_dir: str | Path | None = None) -> di
         if staging.exists():
             shutil.rmtree(staging)
         staging.mkdir(parents=True)
-        suffix = src.files[0].suffix.lower() if isinstance(src, ImageSequenceSource) else ".png"
+        # 12-bit data in 16-bit files would show nearly black: such footage gets 8-bit display frames
+        rescale = src.bit_depth < 8 * np.dtype(src.dtype).itemsize
+        linked = isinstance(src, ImageSequenceSource) and not rescale
+        suffix = src.files[0].suffix.lower() if linked else ".png"
+        card_dtype = src.dtype if linked else np.uint8
         card = staging / f"_missing{suffix}"
         for k, i in enumerate(row):
             dst = staging / f"{k:06d}{suffix}"
             if i < 0:
                 if not card.exists():
-                    cv2.imwrite(str(card), _missing_card(src.width, src.height, src.dtype, src.channels))
+                    cv2.imwrite(str(card), _missing_card(src.width, src.height, card_dtype, src.channels))
                 _link(card, dst, target=folder / card.name)
-            elif isinstance(src, ImageSequenceSource):
+            elif linked:
                 _link(src.files[i], dst)
             else:
-                cv2.imwrite(str(dst), src.read(int(i)))
+                frame = src.read(int(i))
+                cv2.imwrite(str(dst), display_frame(frame, src.full_scale) if rescale else frame)
         if folder.exists():
             shutil.rmtree(folder)
         os.replace(staging, folder)

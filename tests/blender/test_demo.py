@@ -12,6 +12,7 @@ bpy = pytest.importorskip("bpy")
 
 def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
     from chutescope.cli.main import main
+    from chutescope.core.aligned_footage import display_frame
     from chutescope.core.take import load_take
 
     assert main(["demo", str(tmp_path / "demo"), "--width", "160", "--height", "100", "--frames", "8"]) == 0
@@ -32,12 +33,15 @@ def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
         assert tuple(clip.size) == (160, 100) and clip.frame_duration == 8
         folder = os.path.dirname(bpy.path.abspath(clip.filepath))
         for k in range(tb.n_sets):
-            target = os.path.realpath(os.path.join(folder, f"{k:06d}.png"))
+            path = os.path.join(folder, f"{k:06d}.png")
             i = tb.frame_index[c, k]
-            if i >= 0:  # Blender frame k shows the camera's recorded frame of set k
-                assert target == os.path.realpath(take.sources[name].files[i])
+            if i >= 0:  # Blender frame k shows the camera's recorded frame of set k (12-bit -> 8-bit display)
+                src = take.sources[name]
+                expected = display_frame(src.read(i), src.full_scale)
+                np.testing.assert_array_equal(cv2.imread(path, cv2.IMREAD_UNCHANGED), expected)
+                assert expected.max() > 128  # the sky is bright, not 12 bits in a 16-bit range
             else:
-                assert target.endswith("_missing.png")
+                assert os.path.realpath(path).endswith("_missing.png")
     # The Blender camera and its background register: the true vent centre, projected through the
     # Blender camera (pinhole) and distorted by the calibration, falls in the bright vent hole of
     # the footage frame Blender shows (the calibration's small drift stays inside the hole).
