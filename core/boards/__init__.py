@@ -1,0 +1,1 @@
+"""Calibration targets: their description (BOARD.toml) and their detection in images."""
