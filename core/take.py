@@ -18,6 +18,11 @@ Schema (format "chutescope-take/1"); paths are relative to the take folder unles
     flat_field = { gray = [...], white = [...] }   # optional flat-field card images
     [ground_truth]                    # optional (synthetic takes)
     path = "truth/truth.toml"
+    [calibration_footage]             # optional: target-board footage for rig calibration
+    board = "calibration/board.toml"
+    path = "calibration"              # one sub-folder or video per camera, named after it
+    sources = { cam1 = "..." }        # or per camera; either may be given
+    timestamps = { cam1 = "..." }     # optional, to pair the cameras' frames by time
 """
 from __future__ import annotations
 
@@ -56,6 +61,9 @@ class Take:
     calibration_format: str | None = None
     calibration_units: str = "m"
     ground_truth: Path | None = None
+    calibration_board: Path | None = None
+    calibration_sources: dict[str, Path] = field(default_factory=dict)
+    calibration_timestamps: dict[str, Path] = field(default_factory=dict)
 
     @property
     def file(self) -> Path:
@@ -171,10 +179,38 @@ def load_take(path: str | Path) -> Take:
         raise InputError(f"camera names repeat: {names}", path=file, fix="give each camera its own name")
     fps = info.get("fps")
     gt = data.get("ground_truth", {}).get("path")
+    board, cal_sources, cal_stamps = _calibration_footage(root, data.get("calibration_footage"), names, file)
     return Take(root=root, name=str(info.get("name", root.name)), calibration=_resolve(root, info["calibration"]),
                 cameras=entries, fps=None if fps is None else float(fps),
                 calibration_format=info.get("calibration_format"),
-                calibration_units=str(info.get("calibration_units", "m")), ground_truth=_resolve(root, gt))
+                calibration_units=str(info.get("calibration_units", "m")), ground_truth=_resolve(root, gt),
+                calibration_board=board, calibration_sources=cal_sources, calibration_timestamps=cal_stamps)
+
+
+def _calibration_footage(root: Path, table: dict | None, names: list[str], file: Path):
+    """The [calibration_footage] table: board file and per-camera footage (see the module doc)."""
+    if not table:
+        return None, {}, {}
+    if "board" not in table:
+        raise InputError("[calibration_footage] needs 'board' (the BOARD.toml of the target)", path=file)
+    sources = {n: _resolve(root, p) for n, p in table.get("sources", {}).items()}
+    folder = _resolve(root, table.get("path"))
+    if folder is not None:
+        from .frames import VIDEO_SUFFIXES
+
+        for n in names:
+            if n in sources:
+                continue
+            candidates = [folder / n] + [folder / f"{n}{ext}" for ext in VIDEO_SUFFIXES]
+            found = next((c for c in candidates if c.exists()), None)
+            if found is not None:
+                sources[n] = found
+    unknown = [n for n in sources if n not in names]
+    if unknown:
+        raise InputError(f"[calibration_footage] names camera(s) {', '.join(map(repr, unknown))} the take does not "
+                         "have", path=file)
+    stamps = {n: _resolve(root, p) for n, p in table.get("timestamps", {}).items()}
+    return _resolve(root, table["board"]), sources, stamps
 
 
 def _relative(root: Path, path: Path) -> str:
@@ -208,6 +244,12 @@ def take_document(take: Take) -> dict:
     doc = {"format": FORMAT, "take": info, "camera": cams}
     if take.ground_truth:
         doc["ground_truth"] = {"path": _relative(take.root, take.ground_truth)}
+    if take.calibration_board:
+        table = {"board": _relative(take.root, take.calibration_board),
+                 "sources": {n: _relative(take.root, p) for n, p in take.calibration_sources.items()}}
+        if take.calibration_timestamps:
+            table["timestamps"] = {n: _relative(take.root, p) for n, p in take.calibration_timestamps.items()}
+        doc["calibration_footage"] = table
     return doc
 
 
