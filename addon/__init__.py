@@ -2,10 +2,10 @@
 import bpy
 
 from . import properties
-from ..operators import import_take, look_through
-from ..panels import take_panel
+from ..operators import calibrate_rig, import_take, look_through
+from ..panels import calibration_panel, take_panel
 
-_MODULES = (properties, import_take, look_through, take_panel)
+_MODULES = (properties, import_take, look_through, calibrate_rig, take_panel, calibration_panel)
 
 
 def register():

@@ -54,23 +54,38 @@ def _mirror_distortion(clip: bpy.types.MovieClip, params) -> None:
 
 def add_camera(cam, coll: bpy.types.Collection, params=None):
     """A Blender camera object that images exactly like the OpenCV camera `cam` (undistorted)."""
-    params = params or blender_camera_params(cam)
     data = bpy.data.cameras.new(cam.name)
     data.sensor_fit = "HORIZONTAL"
+    data.clip_start, data.clip_end = 0.05, 1.0e4
+    obj = bpy.data.objects.new(cam.name, data)
+    obj["chutescope_role"] = "camera"
+    obj["chutescope_camera"] = cam.name
+    coll.objects.link(obj)
+    apply_camera(obj, cam, params)
+    return obj, data
+
+
+def apply_camera(obj: bpy.types.Object, cam, params=None) -> None:
+    """Set an existing Blender camera to the OpenCV camera `cam`: pose, lens, shifts, and the
+    distortion of the clip behind it (used on import and when a calibration updates the rig)."""
+    params = params or blender_camera_params(cam)
+    data = obj.data
     data.sensor_width = params.sensor_width_mm
     data.lens = params.lens_mm
     data.shift_x, data.shift_y = params.shift_x, params.shift_y
-    data.clip_start, data.clip_end = 0.05, 1.0e4
-    obj = bpy.data.objects.new(cam.name, data)
     obj.matrix_world = Matrix(params.matrix_world.tolist())
-    obj["chutescope_role"] = "camera"
-    obj["chutescope_camera"] = cam.name
     obj["chutescope_K"] = cam.K.ravel().tolist()
     obj["chutescope_dist"] = cam.dist.tolist()
     obj["chutescope_size"] = [cam.width, cam.height]
     obj["chutescope_pixel_aspect"] = list(params.pixel_aspect)
-    coll.objects.link(obj)
-    return obj, data
+    for bg in data.background_images:
+        if bg.source == "MOVIE_CLIP" and bg.clip is not None:
+            _mirror_distortion(bg.clip, params)
+
+
+def take_cameras(scene: bpy.types.Scene) -> dict[str, bpy.types.Object]:
+    """The take's camera objects in the scene, by rig camera name."""
+    return {o["chutescope_camera"]: o for o in scene.objects if o.get("chutescope_role") == "camera"}
 
 
 def set_render_frame(scene: bpy.types.Scene, cam) -> None:

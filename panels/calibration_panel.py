@@ -1,0 +1,36 @@
+"""Calibration panel: run the rig calibration and read its report."""
+import bpy
+
+
+class CHUTESCOPE_PT_calibration(bpy.types.Panel):
+    bl_label = "Calibration"
+    bl_idname = "CHUTESCOPE_PT_calibration"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "ChuteScope"
+
+    def draw(self, context):
+        layout = self.layout
+        state = context.scene.chutescope_calibration
+        col = layout.column()
+        col.prop(state, "model")
+        col.prop(state, "warn_px")
+        col.operator("chutescope.calibrate_rig", icon="CAMERA_DATA")
+        icon = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME"}.get(state.status, "INFO")
+        col.label(text=f"Status: {state.status}", icon=icon)
+        if state.status == "running" and state.progress:
+            col.label(text=state.progress)
+        if state.status == "done":
+            col.label(text=f"RMS {state.rms_px:.3f} px")
+            box = layout.box()
+            for cam in state.cameras:
+                row = box.row()
+                row.label(text=cam.name, icon="ERROR" if cam.rms_px > state.warn_px else "CHECKMARK")
+                row.label(text=f"{cam.rms_px:.3f} px")
+                row.label(text=f"{cam.views} views")
+        if state.message:
+            for line in state.message.split("; ")[:4]:
+                layout.label(text=line)
+
+
+CLASSES = (CHUTESCOPE_PT_calibration,)
