@@ -132,34 +132,37 @@ class Camera:
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
 
-    def undistort_normalized(self, xy_distorted: np.ndarray, tol: float = 1e-14,
+    def undistort_normalized(self, xy_distorted: np.ndarray, tol: float = 1e-13,
                              max_iter: int = 50) -> np.ndarray:
         """Invert distort_normalized by Newton's method. Points where the model does not
         invert (beyond the fold of a strong distortion) come back as NaN, never as a guess."""
         target = np.asarray(xy_distorted, dtype=float)
         if not np.any(self.dist8):
             return target.copy()
-        xy = target.copy()
+        flat = target.reshape(-1, 2)
+        xy = flat.copy()
         h = 1e-7
-        converged = np.zeros(target.shape[:-1], dtype=bool)
+        active = np.ones(len(flat), dtype=bool)
         for _ in range(max_iter):
-            f = self.distort_normalized(xy) - target
-            if np.all(np.abs(f) < tol):
-                converged[:] = True
+            p, t = xy[active], flat[active]
+            f = self.distort_normalized(p) - t
+            done = np.abs(f).max(axis=1) < tol
+            if done.all():
                 break
-            fx_ = (self.distort_normalized(xy + [h, 0]) - self.distort_normalized(xy - [h, 0])) / (2 * h)
-            fy_ = (self.distort_normalized(xy + [0, h]) - self.distort_normalized(xy - [0, h])) / (2 * h)
-            a, c = fx_[..., 0], fx_[..., 1]
-            b, d = fy_[..., 0], fy_[..., 1]
+            fx_ = (self.distort_normalized(p + [h, 0]) - self.distort_normalized(p - [h, 0])) / (2 * h)
+            fy_ = (self.distort_normalized(p + [0, h]) - self.distort_normalized(p - [0, h])) / (2 * h)
+            a, c = fx_[:, 0], fx_[:, 1]
+            b, d = fy_[:, 0], fy_[:, 1]
             det = a * d - b * c
             det = np.where(np.abs(det) < 1e-12, np.nan, det)
-            dx = (d * f[..., 0] - b * f[..., 1]) / det
-            dy = (-c * f[..., 0] + a * f[..., 1]) / det
-            xy = xy - np.stack([dx, dy], axis=-1)
-        residual = np.abs(self.distort_normalized(xy) - target).max(axis=-1)
-        converged = residual < 1e-10
-        xy[~converged] = np.nan
-        return xy
+            step = np.stack([(d * f[:, 0] - b * f[:, 1]) / det, (-c * f[:, 0] + a * f[:, 1]) / det], axis=-1)
+            step[done] = 0.0
+            xy[active] = p - step
+            still = np.nonzero(active)[0]
+            active[still[done]] = False  # converged points stop iterating
+        residual = np.abs(self.distort_normalized(xy) - flat).max(axis=-1)
+        xy[~(residual < 1e-10)] = np.nan
+        return xy.reshape(target.shape)
 
     # ---- projection -------------------------------------------------------------------
     def world_to_camera(self, X: np.ndarray) -> np.ndarray:
