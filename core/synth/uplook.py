@@ -1,7 +1,8 @@
 """Synthetic take of the NASA ASPIRE uplook stereo system (paper 001, Secs. II-IV).
 
     make_uplook_take(out_dir, *, width=480, height=300, n_frames=40, fps=250.0, seed=0,
-                     drops_per_camera=2, noise=True) -> Path of take.toml
+                     drops_per_camera=2, noise=True, calibration_placements=0,
+                     flat_cards=4) -> Path of take.toml
 
 Three cameras on the instrumentation ring (radius 0.296 m, 120 deg apart, baselines 0.513 m)
 look up the vehicle axis at an inflated 80-gore disk-gap-band parachute (Table 1, D0 = 21.35 m,
@@ -572,10 +573,19 @@ def _umask() -> int:
 
 def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: int = 40,
                      fps: float = 250.0, seed: int = 0, drops_per_camera: int = 2,
-                     noise: bool = True) -> Path:
+                     noise: bool = True, calibration_placements: int = 0, flat_cards: int = N_CARDS) -> Path:
     """Write a synthetic ASPIRE uplook take into out_dir (which must not exist or be empty)
-    and return the path of its take.toml. The same arguments give the same bytes."""
+    and return the path of its take.toml. The same arguments give the same bytes.
+
+    calibration_placements > 0 adds calibration/: dot-board calibration footage rendered
+    through the true cameras with the take's gain patterns (calibration_footage.py), named in
+    take.toml's [calibration_footage]. flat_cards: gray and white flat-field cards per camera
+    (each kind); the first N_CARDS are the same images whatever the number, and more cards
+    average the flat-field estimate's noise down as 1/sqrt(n) (core/flat_field.py)."""
     _check_args(width, height, n_frames, fps, seed, drops_per_camera)
+    for label, v, lo in (("calibration_placements", calibration_placements, 0), ("flat_cards", flat_cards, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise InputError(f"{label} must be a whole number >= {lo}, got {v!r}", fix=f"give {label} >= {lo}")
     width, height, n_frames, seed = int(width), int(height), int(n_frames), int(seed)
     drops_per_camera, fps = int(drops_per_camera), float(fps)
     out = Path(out_dir).expanduser()
@@ -593,7 +603,8 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
                          fix="choose a folder you can write to") from e
     try:
         _write_take(tmp, width=width, height=height, n_frames=n_frames, fps=fps, seed=seed,
-                    drops=drops, drops_per_camera=drops_per_camera, noise=bool(noise))
+                    drops=drops, drops_per_camera=drops_per_camera, noise=bool(noise),
+                    calibration_placements=int(calibration_placements), flat_cards=int(flat_cards))
         if out.exists():
             out.rmdir()
         os.rename(tmp, out)
@@ -603,7 +614,8 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     return out / TAKE_FILE
 
 
-def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_per_camera, noise) -> None:
+def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_per_camera, noise,
+                calibration_placements: int = 0, flat_cards: int = N_CARDS) -> None:
     import open3d as o3d
 
     from ..rig_io import save_rig
@@ -652,7 +664,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
         for kind, level, key in (("gray", GRAY_CARD, 0), ("white", WHITE_CARD, 1)):
             illum = _card_illumination(cam, _rng(seed, 9, i, key))
             files = []
-            for j in range(N_CARDS):
+            for j in range(flat_cards):
                 r = _rng(seed, 9, i, key, j + 1)
                 flicker = 1 + r.uniform(-0.003, 0.003)
                 img = _expose(level * flicker * illum, g, r if noise else None)
@@ -713,16 +725,34 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     save_rig(believed, root / "calibration.toml", format="anipose")
     save_rig(true_rig, root / "truth" / "cameras_true.toml", format="anipose")
 
+    # dot-board calibration footage (optional; nothing above depends on it)
+    if calibration_placements > 0:
+        from .calibration_footage import calibration_board, make_calibration_footage
+
+        make_calibration_footage(root / "calibration", true_rig, calibration_board(true_rig),
+                                 n_placements=calibration_placements, seed=seed, noise=noise, gain=gains)
+
     sc0 = _Scene(dims, shape, motion, 0.0, R_wv, t_wv, confluence_v)
     prof = sc0.mesh.profile
     ring_c = (R_wv @ np.zeros(3) + t_wv)
+    # keys that are not there at the defaults keep the default take byte for byte as before
+    extra_parameters, extra_files = {}, {}
+    if flat_cards != N_CARDS:
+        extra_parameters["flat_cards"] = flat_cards
+    if calibration_placements > 0:
+        extra_parameters["calibration_placements"] = calibration_placements
+        extra_files["calibration_footage"] = {
+            "path": "../calibration/truth.toml",
+            "about": "dot-board calibration footage rendered through cameras_true with the gain patterns; its "
+                     "truth.toml describes board_poses.csv (board -> world), visible.csv and the images"}
     _write_toml(root / "truth" / "truth.toml", {
         "format": TRUTH_FORMAT,
         "generator": "chutescope.core.synth.uplook.make_uplook_take",
         "seed": seed,
         "world_frame": "camera 1 (cam1) of the calibration: x right, y down, z forward; metres",
         "parameters": {"width": width, "height": height, "n_frames": n_frames, "fps": fps, "seed": seed,
-                       "drops_per_camera": drops_per_camera, "noise": noise, "supersample": SUPERSAMPLE},
+                       "drops_per_camera": drops_per_camera, "noise": noise, "supersample": SUPERSAMPLE,
+                       **extra_parameters},
         "files": {
             "cameras_true": {"path": "cameras_true.toml", "format": "anipose",
                              "about": "the cameras the footage was rendered with (the take's calibration.toml "
@@ -748,6 +778,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
             "gain": {"path": "gain/{camera}.npy",
                      "about": "per-pixel gain (float32, H x W) applied to every image of the camera: "
                               "vignetting x (1 + PRNU) x column structure"},
+            **extra_files,
         },
         "area": {"projection_axis": [float(v) for v in R_rig[2]], "plane_x": [float(v) for v in R_rig[0]],
                  "rig_origin": [float(v) for v in rig_origin],
@@ -789,10 +820,13 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     for n in names:
         cams.append({"name": n, "source": f"footage/{n}", "timestamps": f"footage/{n}_timestamps.csv",
                      "offset_s": 0.0, "bit_depth": 12, "flat_field": flat_entries[n]})
-    _write_toml(root / TAKE_FILE, {
+    doc = {
         "format": FORMAT,
         "take": {"name": "synthetic-uplook", "fps": fps, "calibration": "calibration.toml",
                  "calibration_format": "anipose", "calibration_units": "m"},
         "camera": cams,
         "ground_truth": {"path": "truth/truth.toml"},
-    })
+    }
+    if calibration_placements > 0:
+        doc["calibration_footage"] = {"path": "calibration", "board": "calibration/board.toml"}
+    _write_toml(root / TAKE_FILE, doc)
