@@ -124,12 +124,34 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+# ---- flat field ------------------------------------------------------------------------
+def cmd_flatfield(args) -> int:
+    from ..core.flat_field import compute_flat_fields, flat_field_path
+    from ..core.take import load_take
+
+    take = load_take(args.take)
+    maps = compute_flat_fields(take, offset=args.model, cameras=args.camera or None)
+    for name, gm in maps.items():
+        r = gm.report
+        line = (f"  {name}: {r['n_gray']}+{r['n_white']} cards, model {r['model']}, fixed pattern "
+                f"{100 * r['injected_fixed_pattern']:.2f} % -> expected residual "
+                f"{100 * r['expected_residual_fixed_pattern']:.3f} %")
+        if "truth" in r:
+            line += f" (measured against truth: {100 * r['truth']['residual_fixed_pattern']:.3f} %)"
+        if r["expected_residual_fixed_pattern"] > r["target_residual"]:
+            line += f"; {r['cards_for_target']} cards of each kind would reach {100 * r['target_residual']:.1f} %"
+        print(line)
+    print(f"wrote {flat_field_path(take, next(iter(maps))).parent}")
+    return 0
+
+
 # ---- synth -----------------------------------------------------------------------------
 def cmd_synth_uplook(args) -> int:
     from ..core.synth.uplook import make_uplook_take
 
     path = make_uplook_take(args.dir, width=args.width, height=args.height, n_frames=args.frames, fps=args.fps,
-                            seed=args.seed, drops_per_camera=args.drops, noise=not args.no_noise)
+                            seed=args.seed, drops_per_camera=args.drops, noise=not args.no_noise,
+                            calibration_placements=args.calibration_placements, flat_cards=args.flat_cards)
     print(f"wrote {path}")
     return 0
 
@@ -244,6 +266,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also write calibration.yaml (OpenCV) or colmap/ (COLMAP text)")
     cal.set_defaults(func=cmd_calibrate)
 
+    ff = sub.add_parser("flatfield", help="estimate each camera's per-pixel gain map from its flat-field cards",
+                        description="Estimate per-pixel gain from the gray and white card images named in "
+                                    "take.toml and store it under TAKE/analysis/flat_field/.")
+    ff.add_argument("take")
+    ff.add_argument("--model", default="auto", choices=["auto", "uniform", "per_pixel"],
+                    help="dark-offset model: one offset for the sensor, per pixel (white - gray), or chosen from "
+                         "the cards' noise (default)")
+    ff.add_argument("--camera", action="append", help="only this camera (repeatable)")
+    ff.set_defaults(func=cmd_flatfield)
+
     synth = sub.add_parser("synth", help="synthetic takes with ground truth").add_subparsers(
         dest="synth_cmd", required=True, metavar="KIND")
     up = synth.add_parser("uplook", help="the ASPIRE three-camera uplook take of a disk-gap-band canopy")
@@ -255,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--seed", type=int, default=0)
     up.add_argument("--drops", type=int, default=2, help="dropped frames per camera")
     up.add_argument("--no-noise", action="store_true", help="no sensor noise")
+    up.add_argument("--calibration-placements", type=int, default=0,
+                    help="also render this many dot-board placements as calibration footage (default 0)")
+    up.add_argument("--flat-cards", type=int, default=4, help="gray and white flat-field cards each (default 4)")
     up.set_defaults(func=cmd_synth_uplook)
 
     blend = sub.add_parser("blend", help="build a .blend of a take (cameras, footage, time base) with the bpy module")

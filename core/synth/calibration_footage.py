@@ -267,36 +267,9 @@ def plan_placements(rig: Rig, board: Board, n: int, seed: int = 0,
 
 
 # ---- rendering ------------------------------------------------------------------------------
-def undistort(cam: Camera, xy_distorted: np.ndarray) -> np.ndarray:
-    """Camera.undistort_normalized, stopping as soon as the model is inverted to 1e-13 (it
-    iterates to 1e-14, which rounding rarely allows, so it runs all 50 Newton steps); points
-    that do not converge here go through Camera.undistort_normalized (NaN where it fails)."""
-    target = np.asarray(xy_distorted, dtype=float)
-    if not np.any(cam.dist8):
-        return target.copy()
-    xy = target.copy()
-    h = 1e-7
-    for _ in range(30):
-        f = cam.distort_normalized(xy) - target
-        if np.abs(f).max(initial=0.0) < 1e-13:
-            break
-        fx_ = (cam.distort_normalized(xy + [h, 0]) - cam.distort_normalized(xy - [h, 0])) / (2 * h)
-        fy_ = (cam.distort_normalized(xy + [0, h]) - cam.distort_normalized(xy - [0, h])) / (2 * h)
-        a, c, b, d = fx_[..., 0], fx_[..., 1], fy_[..., 0], fy_[..., 1]
-        det = a * d - b * c
-        det = np.where(np.abs(det) < 1e-12, np.nan, det)
-        xy = xy - np.stack([(d * f[..., 0] - b * f[..., 1]) / det, (-c * f[..., 0] + a * f[..., 1]) / det], -1)
-    bad = ~(np.abs(cam.distort_normalized(xy) - target).max(axis=-1) < 1e-12)
-    if np.any(bad):
-        xy[bad] = cam.undistort_normalized(target[bad])
-    return xy
-
-
 def pixel_ray(cam: Camera, uv: np.ndarray) -> np.ndarray:
     """Unit ray (world) through the distorted pixel uv (2,), as Camera.unproject."""
-    xy = undistort(cam, cam.pixels_to_normalized(np.asarray(uv, dtype=float)[None]))[0]
-    d = np.array([xy[0], xy[1], 1.0])
-    return (d / np.linalg.norm(d)) @ cam.R
+    return cam.unproject(np.asarray(uv, dtype=float)[None])[0]
 
 
 class _View:
@@ -314,7 +287,7 @@ class _View:
         W, H = cam.width, cam.height
         uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
         self.xyd_px = cam.pixels_to_normalized(np.stack([uu, vv], -1))
-        xy = undistort(cam, self.xyd_px)
+        xy = cam.undistort_normalized(self.xyd_px)
         if not np.all(np.isfinite(xy)):
             raise InputError("the lens distortion does not invert over the whole image", camera=cam.name,
                              fix="render through a camera whose distortion model is invertible on its sensor")

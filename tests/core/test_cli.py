@@ -8,7 +8,7 @@ import pytest
 from .test_take import ANIPOSE_TOML, _png_folder
 
 ROOT = Path(__file__).resolve().parents[2]
-SUBCOMMANDS = [[], ["calibrate"], ["take"], ["take", "init"], ["take", "info"], ["rig"], ["rig", "convert"], ["rig", "info"],
+SUBCOMMANDS = [[], ["calibrate"], ["flatfield"], ["take"], ["take", "init"], ["take", "info"], ["rig"], ["rig", "convert"], ["rig", "info"],
                ["synth"], ["synth", "uplook"], ["blend"], ["demo"]]
 
 

@@ -1,0 +1,37 @@
+"""Flat-field correction does not cost SIFT matches (the next step's input) on the synthetic take."""
+import cv2
+import numpy as np
+
+from chutescope.core.flat_field import compute_flat_fields, corrected_frame
+from chutescope.core.synth.uplook import make_uplook_take
+from chutescope.core.take import load_take
+
+
+def _matches(a, b):
+    sift = cv2.SIFT_create()
+    ka, da = sift.detectAndCompute(a, None)
+    kb, db = sift.detectAndCompute(b, None)
+    pairs = cv2.BFMatcher().knnMatch(da, db, k=2)
+    return sum(1 for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance)
+
+
+def _8bit(frame, full_scale):
+    return np.clip(frame / full_scale * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+def test_correction_keeps_or_adds_sift_matches(tmp_path):
+    take = load_take(make_uplook_take(tmp_path / "t", width=480, height=300, n_frames=5, drops_per_camera=1,
+                                      flat_cards=16).parent)
+    compute_flat_fields(take)
+    fs = take.sources["cam1"].full_scale
+    raw, corrected = 0, 0
+    for k in range(3):
+        f = take.time_base.frame_set(k).frames
+        if f["cam1"] is None or f["cam2"] is None:
+            continue
+        raw += _matches(_8bit(take.sources["cam1"].read(f["cam1"]), fs), _8bit(take.sources["cam2"].read(f["cam2"]), fs))
+        corrected += _matches(_8bit(corrected_frame(take, "cam1", f["cam1"]), fs),
+                              _8bit(corrected_frame(take, "cam2", f["cam2"]), fs))
+    print(f"\nSIFT ratio-test matches cam1-cam2: raw {raw}, flat-field corrected {corrected}")
+    assert raw > 50
+    assert corrected >= 0.97 * raw
