@@ -6,16 +6,21 @@
     spacing_m = 0.007        # centre-to-centre pitch (dots, circles), square side (chessboard, charuco)
     dot_diameter_m = 0.0035  # optional, dots and circles (default spacing / 2)
     [markers]                # dots only: donut-shaped marker dots fix origin and axes
-    origin = [2, 2]          # grid (column, row) of the origin marker (DICe cal_origin_x, cal_origin_y)
-    x_steps = 10             # the x marker lies x_steps columns from the origin along +x
-    y_steps = 6              # the y marker lies y_steps rows from the origin along +y
+    origin = [2, 7]          # grid (column, row) of the origin marker
+    x_steps = 9              # the x marker lies x_steps columns from the origin (negative: toward -x)
+    y_steps = -5             # the y marker lies |y_steps| rows from the origin, here toward -y
     # charuco only:
     dictionary = "DICT_4X4_1000"
     marker_scale = 0.75      # marker side / square side
     inverted = true          # white on black print
+    transparent = true       # charuco: the board may be seen from behind (transparent or two-sided
+                             # display); mirror-image views are then accepted as back views
 
-Board frame: z = 0 on the board; x along the columns, y along the rows; for a dot board with
-markers the origin is the origin marker's centre. Point ids are row * columns + column.
+Board frame: z = 0 on the board; x along the columns, y along the rows, so that seen from the
+front the board's +y is 90° clockwise from +x, as an image's axes (OpenCV's chessboard and
+ChArUco frames; z points into the board). For a dot board with markers the origin is the origin
+marker's centre. Point ids are row * columns + column. (tests/data/dice_board.toml shows how
+DICe's cal_origin_x/y and num_cal_fiducials_origin_to_x/y_marker map onto [markers].)
 """
 from __future__ import annotations
 
