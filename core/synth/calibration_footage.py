@@ -52,9 +52,6 @@ Files (world = camera 1's frame):
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -66,6 +63,7 @@ from ..boards.spec import Board, Markers
 from ..camera import Camera, Rig
 from ..errors import InputError
 from ..rotation import rodrigues_from_rotation, rot_z, rotation_from_rodrigues
+from ..staged_output import check_new_folder, write_folder
 from . import uplook
 
 TRUTH_FORMAT = "chutescope-calibration-truth/1"
@@ -570,27 +568,10 @@ def make_calibration_footage(out_dir, rig_true: Rig, board: Board, *, n_placemen
         raise InputError(f"distances_m {distances_m!r} must be (near, far) with 0 < near < far",
                          fix="give e.g. distances_m=(3.0, 60.0)")
     out = Path(out_dir).expanduser()
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InputError("the output folder exists and is not empty" if out.is_dir() else
-                         "the output path exists and is not a folder", path=out,
-                         fix="choose a new folder (synthetic footage is never written over other files)")
+    check_new_folder(out, "synthetic footage")
     start = time.perf_counter()
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-        os.chmod(tmp, 0o777 & ~uplook._umask())
-    except OSError as e:
-        raise InputError(f"cannot create the output folder: {e.strerror or e}", path=out,
-                         fix="choose a folder you can write to") from e
-    try:
-        summary = _write(tmp, rig_true, board, gains, n_placements=n_placements, seed=seed, noise=bool(noise),
-                         bit_depth=bit_depth, distances=(near, far))
-        if out.exists():
-            out.rmdir()
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    summary = write_folder(out, lambda tmp: _write(tmp, rig_true, board, gains, n_placements=n_placements, seed=seed,
+                                                   noise=bool(noise), bit_depth=bit_depth, distances=(near, far)))
     summary["path"] = out
     summary["render_s"] = time.perf_counter() - start
     return summary

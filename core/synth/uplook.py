@@ -32,9 +32,6 @@ synchronization to 13-25 us. The footage folder holds only the recorded frames.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +41,7 @@ import numpy as np
 from ..camera import Camera, Rig
 from ..errors import InputError
 from ..rotation import rot_x, rot_y, rot_z, rotation_from_rodrigues
+from ..staged_output import check_new_folder, write_folder
 from ..take import FORMAT, TAKE_FILE
 from . import dgb_canopy as dgb
 
@@ -565,12 +563,6 @@ def _check_args(width, height, n_frames, fps, seed, drops_per_camera):
         bad(f"drops_per_camera must be a whole number >= 0, got {drops_per_camera!r}", "give e.g. 2")
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: int = 40,
                      fps: float = 250.0, seed: int = 0, drops_per_camera: int = 2,
                      noise: bool = True, calibration_placements: int = 0, flat_cards: int = N_CARDS) -> Path:
@@ -589,28 +581,12 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     width, height, n_frames, seed = int(width), int(height), int(n_frames), int(seed)
     drops_per_camera, fps = int(drops_per_camera), float(fps)
     out = Path(out_dir).expanduser()
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InputError("the output folder exists and is not empty" if out.is_dir() else
-                         "the output path exists and is not a folder", path=out,
-                         fix="choose a new folder (a synthetic take is never written over other files)")
+    check_new_folder(out, "a synthetic take")
     drops = choose_drops(n_frames, drops_per_camera, len(CAMERA_NAMES), seed)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-        os.chmod(tmp, 0o777 & ~_umask())   # mkdtemp makes it private; the take is an ordinary folder
-    except OSError as e:
-        raise InputError(f"cannot create the output folder: {e.strerror or e}", path=out,
-                         fix="choose a folder you can write to") from e
-    try:
-        _write_take(tmp, width=width, height=height, n_frames=n_frames, fps=fps, seed=seed,
-                    drops=drops, drops_per_camera=drops_per_camera, noise=bool(noise),
-                    calibration_placements=int(calibration_placements), flat_cards=int(flat_cards))
-        if out.exists():
-            out.rmdir()
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    write_folder(out, lambda tmp: _write_take(
+        tmp, width=width, height=height, n_frames=n_frames, fps=fps, seed=seed, drops=drops,
+        drops_per_camera=drops_per_camera, noise=bool(noise), calibration_placements=int(calibration_placements),
+        flat_cards=int(flat_cards)))
     return out / TAKE_FILE
 
 
