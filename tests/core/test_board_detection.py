@@ -610,23 +610,29 @@ def test_caliscope_charuco_in_the_four_videos():
     summary = {}
     for cam in range(4):
         src = open_source(CALISCOPE / "calibration" / "extrinsic" / f"cam_{cam}.mp4")
-        n_det, corners, mirrored = 0, [], 0
+        n_det, corners, behind = 0, [], 0
         for i in range(len(src)):
             det = detect_board(board, src.read(i))
             if isinstance(det, Detection):
                 n_det += 1
                 corners.append(len(det.ids))
+                behind += bool(det.quality.get("seen_from_behind"))
                 assert det.quality["homography_rms_px"] < 3.0
-            elif det.reason.startswith("mirrored"):
-                mirrored += 1
-        src.close()
-        summary[cam] = (len(src), n_det, corners, mirrored)
+        summary[cam] = (len(src), n_det, corners, behind)
         FIGURES[f"Caliscope cam_{cam}"] = (f"{n_det} of {len(src)} frames detected, corners per detection "
                                            f"{np.mean(corners) if corners else 0:.1f} "
                                            f"(min {min(corners, default=0)}, max {max(corners, default=0)}); "
-                                           f"{mirrored} frames rejected as mirrored")
-    # cameras 0, 2 and 3 see the board in most frames; camera 1's video is mirrored (its frames
-    # show the board only in the mirror image), which the detector reports instead of labelling
+                                           f"{behind} seen from behind")
+        if cam == 1:  # without `transparent` the same frames are mirror images, reported as such
+            from dataclasses import replace
+
+            opaque = replace(board, extra={k: v for k, v in board.extra.items() if k != "transparent"})
+            reasons = [detect_board(opaque, src.read(i)) for i in range(0, len(src), 6)]
+            assert all(isinstance(r, Rejection) for r in reasons)
+            assert sum(r.reason.startswith("mirrored") for r in reasons) >= len(reasons) - 1
+        src.close()
+    # cameras 0, 2 and 3 see the board's front in most frames; camera 1 sees it only from behind
+    # (its frames show the board only in the mirror image): accepted because the board is transparent
     for cam in (0, 2, 3):
-        assert summary[cam][1] >= 20
-    assert summary[1][1] == 0 and summary[1][3] >= 40
+        assert summary[cam][1] >= 20 and summary[cam][3] == 0
+    assert summary[1][1] >= 40 and summary[1][3] == summary[1][1]
