@@ -460,6 +460,24 @@ def _coverage(cam: Camera, uv: np.ndarray, cells: int = 8) -> float:
     return float(len(set(zip(i.tolist(), j.tolist()))) / cells ** 2)
 
 
+def _weak_parameters(cam: Camera, std: dict) -> list[str]:
+    """Warnings naming each parameter the data leave poorly determined."""
+    out = []
+    for key, value in (("fx", cam.fx), ("fy", cam.fy)):
+        if std[key] > 0.01 * value:
+            out.append(f"{cam.name}: {key} is poorly constrained (±{std[key] / value:.1%}); add views with the board "
+                       "tilted 20–45°")
+    for key, size in (("cx", cam.width), ("cy", cam.height)):
+        if std[key] > 0.02 * size:
+            out.append(f"{cam.name}: {key} is poorly constrained (±{std[key]:.1f} px); add tilted views near the "
+                       "image corners")
+    for j, name in enumerate(DIST_NAMES):
+        if name in std and std[name] > max(0.05, abs(cam.dist8[j])):
+            out.append(f"{cam.name}: distortion {name} is not determined by the data (±{std[name]:.3g}); cover more "
+                       "of the sensor or choose a simpler --model")
+    return out
+
+
 def _report(rig, prob, obs, residual, err, inlier, std, model, warnings) -> dict:
     rel = rig.relative_to_first()
     cams = []
@@ -478,8 +496,7 @@ def _report(rig, prob, obs, residual, err, inlier, std, model, warnings) -> dict
         if coverage < 0.5:
             warnings.append(f"{cam.name}: detections cover only {coverage:.0%} of the sensor (8x8 cells); distortion "
                             "is extrapolated elsewhere")
-        if s[0] / cam.fx > 0.01:
-            warnings.append(f"{cam.name}: focal length is poorly constrained (±{s[0] / cam.fx:.1%}); add tilted views")
+        warnings += _weak_parameters(cam, std_d)
         cams.append({
             "name": cam.name, "rms_px": float(np.sqrt(np.mean(err[m & inlier] ** 2))),
             "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,

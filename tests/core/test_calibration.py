@@ -105,3 +105,14 @@ def test_refuses_what_cannot_be_calibrated():
         calibrate_rig(names, sizes, apart, P)
     with pytest.raises(InputError, match="unknown distortion model"):
         calibrate_rig(names, sizes, obs, P, model="fisheye")
+
+
+def test_names_the_parameters_the_data_cannot_determine():
+    """Small boards far away and a rich model: the higher distortion terms are left undetermined,
+    and the report says which."""
+    truth = aspire_rig(480, 300, 0)
+    obs, P = _observations(truth, 6, 40, seed=6, distance=(12, 16), min_points=30)
+    rep = calibrate_rig(truth.names, [c.size for c in truth], obs, P, model="rational").report
+    named = " ".join(rep["warnings"])
+    assert "distortion k" in named and "not determined" in named
+    assert not any("fx is poorly" in w for w in rep["warnings"])  # what the data do determine is not flagged
