@@ -32,6 +32,7 @@ class ChuteScopeCalibrationState(bpy.types.PropertyGroup):
         ("k1k2p1p2k3", "k1 k2 p1 p2 k3", "OpenCV's five-term model"), ("rational", "Rational", "k1..k6, p1 p2")])
     report_path: bpy.props.StringProperty(name="Report", subtype="FILE_PATH")
     progress: bpy.props.StringProperty(name="Progress")
+    showing_detections: bpy.props.BoolProperty(name="Showing detections", default=False)
     cameras: bpy.props.CollectionProperty(type=ChuteScopeCameraResult)
 
 

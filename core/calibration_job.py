@@ -18,6 +18,7 @@ from .boards.spec import Board, load_board
 from .calibration import CalibrationResult, Observation, calibrate_rig
 from .errors import InputError
 from .frames import open_source
+from .rotation import rodrigues_from_rotation
 from .timebase import build_time_base, read_timestamps
 
 SINGLE_VIEW_BASE = 1_000_000  # placement ids of frames that pair with no other camera
@@ -99,8 +100,9 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
                     timestamps: dict[str, str] | None = None, model: str = "k1k2p1p2k3", fps: float | None = None,
                     every: int = 1, workers: int | None = None, export: tuple[str, ...] = (),
                     progress=None) -> CalibrationResult:
-    """Calibrate the rig from board footage and write OUTDIR/calibration.toml, report.json and
-    detections.json (each written whole or not at all)."""
+    """Calibrate the rig from board footage and write OUTDIR/calibration.toml, report.json,
+    detections.json and board_poses.csv (board -> world per placement; each file written whole
+    or not at all)."""
     from .rig_io import save_rig
 
     board = load_board(board_path)
@@ -125,6 +127,7 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
     report["board"] = {"file": str(board_path), "type": board.type, "columns": board.columns, "rows": board.rows,
                        "spacing_m": board.spacing_m}
     report["pairing"] = pairing
+    report["placement_of_frame"] = {n: {str(i): placement[(n, i)] for i in detections[n]} for n in names}
     for cam in report["cameras"]:
         n = cam["name"]
         cam["frames_searched"] = len(detections[n])
@@ -142,6 +145,12 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
         tmp_e = out / f".{target.name}.partial{'.yaml' if fmt == 'opencv' else ''}"
         save_rig(result.rig, tmp_e, format=fmt)
         staged.append((tmp_e, target))
+    poses = ["placement,rx,ry,rz,tx,ty,tz"] + [
+        ",".join([str(p)] + [repr(float(v)) for v in np.r_[rodrigues_from_rotation(R), t]])
+        for p, (R, t) in sorted(result.board_poses.items())]
+    tmp_p = out / ".board_poses.csv.partial"
+    tmp_p.write_text("\n".join(poses) + "\n")
+    staged.append((tmp_p, out / "board_poses.csv"))
     for name, payload in (("report.json", report),
                           ("detections.json", {n: {str(i): {"ids": v[0], "points": v[1], "rejected": v[2]}
                                                    for i, v in sorted(d.items())} for n, d in detections.items()})):

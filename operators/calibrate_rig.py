@@ -110,4 +110,55 @@ class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (CHUTESCOPE_OT_calibrate_rig,)
+class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
+    """Show the calibration footage behind each camera with the detected board points (green) and
+    their reprojection through the fitted rig (red); run again to return to the take's footage"""
+
+    bl_idname = "chutescope.show_detections"
+    bl_label = "Show Detections"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        state = context.scene.chutescope_calibration
+        if state.status != "done":
+            cls.poll_message_set("Calibrate the rig first")
+            return False
+        return True
+
+    def execute(self, context):
+        from ..addon.scene_builder import take_cameras
+        from ..core.calibration_overlay import write_overlays
+
+        take = load_take(context.scene.chutescope.take_path)
+        showing = context.scene.chutescope_calibration.showing_detections
+        try:
+            first = {} if showing else write_overlays(take.analysis_dir / "calibration", take.calibration_sources,
+                                                      take.calibration_board)
+        except (ChuteScopeError, OSError, ValueError) as exc:
+            self.report({"ERROR"}, f"Show Detections failed: {exc}")
+            return {"CANCELLED"}
+        for name, obj in take_cameras(context.scene).items():
+            backgrounds = obj.data.background_images
+            overlay = next((bg for bg in backgrounds if bg.clip and bg.clip.name.endswith(":detections")), None)
+            if not showing and name in first:
+                if overlay is None:
+                    overlay = backgrounds.new()
+                    overlay.source = "MOVIE_CLIP"
+                    overlay.clip = bpy.data.movieclips.load(str(first[name]))
+                    overlay.clip.name = f"{name}:detections"
+                    overlay.frame_method = "STRETCH"
+                overlay.clip.frame_start = 0
+                overlay.show_background_image = True
+                obj.data.show_background_images = True
+            for bg in backgrounds:  # the take's footage: hidden while the detections show
+                if not (bg.clip and bg.clip.name.endswith(":detections")):
+                    bg.show_background_image = showing
+            if showing and overlay is not None:
+                overlay.show_background_image = False
+        context.scene.chutescope_calibration.showing_detections = not showing
+        self.report({"INFO"}, "Showing calibration detections" if not showing else "Showing the take's footage")
+        return {"FINISHED"}
+
+
+CLASSES = (CHUTESCOPE_OT_calibrate_rig, CHUTESCOPE_OT_show_detections)

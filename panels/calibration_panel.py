@@ -16,6 +16,8 @@ class CHUTESCOPE_PT_calibration(bpy.types.Panel):
         col.prop(state, "model")
         col.prop(state, "warn_px")
         col.operator("chutescope.calibrate_rig", icon="CAMERA_DATA")
+        col.operator("chutescope.show_detections", icon="HIDE_OFF" if not state.showing_detections else "HIDE_ON",
+                     text="Hide Detections" if state.showing_detections else "Show Detections")
         icon = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME"}.get(state.status, "INFO")
         col.label(text=f"Status: {state.status}", icon=icon)
         if state.status == "running" and state.progress:

@@ -23,6 +23,14 @@ def test_calibrate_rig_operator_updates_cameras(clean_blend, tmp_path):
     err = np.degrees(np.arccos(np.clip((np.trace(R_after.T @ truth.R.T) - 1) / 2, -1, 1)))
     assert moved > 0.1 and err < 0.05  # the drift is gone: the camera now sits on the true pose
     assert (take / "analysis" / "calibration" / "report.json").is_file()
+    # the detections over the calibration footage, behind each camera, and back
+    assert bpy.ops.chutescope.show_detections() == {"FINISHED"}
+    shown = [bg for bg in cam2.data.background_images if bg.show_background_image]
+    assert len(shown) == 1 and shown[0].clip.name == "cam2:detections"
+    assert tuple(shown[0].clip.size) == (480, 300)
+    assert (take / "analysis" / "calibration" / "overlay" / "cam2" / "000029.png").is_file()
+    assert bpy.ops.chutescope.show_detections() == {"FINISHED"}
+    assert not any(bg.show_background_image for bg in cam2.data.background_images if bg.clip.name.endswith("detections"))
 
 
 def test_calibrate_rig_is_disabled_without_footage(clean_blend):
