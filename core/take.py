@@ -106,6 +106,16 @@ class Take:
             source_fps={n: s.fps for n, s in self.sources.items()},
             timestamp_files={c.name: str(c.timestamps) for c in self.cameras if c.timestamps})
 
+    def read_frame(self, name: str, index: int, *, flat_field: bool = False):
+        """Recorded frame `index` of camera `name` for analysis: native samples, or with
+        flat_field the frame divided by the camera's stored gain map (float32, same scale).
+        Every analysis step reads through here, so the correction is one switch per step."""
+        if not flat_field:
+            return self.sources[name].read(index)
+        from .flat_field import corrected_frame
+
+        return corrected_frame(self, name, index)
+
     def validate(self) -> None:
         """Open everything once and check that it agrees; raise InputError on the first problem."""
         rig = self.rig

@@ -35,3 +35,18 @@ def test_correction_keeps_or_adds_sift_matches(tmp_path):
     print(f"\nSIFT ratio-test matches cam1-cam2: raw {raw}, flat-field corrected {corrected}")
     assert raw > 50
     assert corrected >= 0.97 * raw
+
+
+def test_take_reads_frames_with_or_without_the_correction(tmp_path):
+    import pytest
+
+    from chutescope.core.errors import InputError
+
+    take = load_take(make_uplook_take(tmp_path / "t", width=160, height=100, n_frames=5, drops_per_camera=1).parent)
+    raw = take.read_frame("cam1", 2)
+    with pytest.raises(InputError, match="no flat-field map"):
+        take.read_frame("cam1", 2, flat_field=True)
+    compute_flat_fields(take)
+    corrected = take.read_frame("cam1", 2, flat_field=True)
+    assert raw.dtype == np.uint16 and corrected.dtype == np.float32
+    assert 0.8 < float(np.median(corrected / np.maximum(raw, 1))) < 1.2 and not np.array_equal(corrected, raw)
