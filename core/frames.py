@@ -7,21 +7,16 @@ frame; nothing is ever replaced by a neighbouring frame.
 from __future__ import annotations
 
 import glob
-import re
 from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
+from .natural_sort import natural_key
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".exr")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".mpg", ".mpeg", ".wmv", ".webm")
-
-
-def natural_key(path: Path) -> list:
-    """Sort key that orders frame_2 before frame_10."""
-    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
 
 class FrameSource:
@@ -114,7 +109,7 @@ class ImageSequenceSource(FrameSource):
         if len(suffixes) > 1:
             raise InputError(f"mixed image types {sorted(suffixes)} in one sequence", path=self.path,
                              camera=camera, fix="keep one image format per camera folder")
-        self.files = sorted(files, key=natural_key)
+        self.files = sorted(files, key=lambda p: natural_key(p.name))
         self.n_frames = len(self.files)
         first = self._read(0)
         self.height, self.width = first.shape[:2]

@@ -25,7 +25,8 @@ import numpy as np
 from ..camera import Camera, Rig
 from ..errors import InputError
 from ..rotation import rodrigues_from_rotation, rotation_from_rodrigues
-from .fields import image_size, matrix3, natural_key, read_toml, require, vector
+from ..natural_sort import natural_key
+from .fields import image_size, matrix3, read_toml, require, vector
 
 METADATA = "metadata"
 DIST_SIZES = (4, 5, 8)

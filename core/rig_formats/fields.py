@@ -1,7 +1,6 @@
 """Reading calibration fields: TOML parsing and checked numbers, matrices and sizes."""
 from __future__ import annotations
 
-import re
 import tomllib
 from pathlib import Path
 
@@ -25,12 +24,6 @@ def read_toml(path: Path) -> dict:
     except OSError as e:
         raise InputError(f"cannot read the file: {e.strerror or e}", path=path,
                          fix="check that the file exists and is readable") from e
-
-
-def natural_key(text: str):
-    """Sort key that orders cam_2 before cam_10."""
-    return [(0, int(part), "") if part.isdigit() else (1, 0, part)
-            for part in re.split(r"(\d+)", str(text)) if part != ""]
 
 
 def _numeric_array(value, key: str, path, camera) -> np.ndarray:
