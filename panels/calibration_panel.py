@@ -1,13 +1,12 @@
 """Calibration panel: run the rig calibration and read its report."""
 import bpy
 
+from .base import ChuteScopePanel
 
-class CHUTESCOPE_PT_calibration(bpy.types.Panel):
+
+class CHUTESCOPE_PT_calibration(ChuteScopePanel, bpy.types.Panel):
     bl_label = "Calibration"
     bl_idname = "CHUTESCOPE_PT_calibration"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "ChuteScope"
 
     def draw(self, context):
         layout = self.layout

@@ -1,13 +1,12 @@
 """Take panel: import a take and see its cameras and time base."""
 import bpy
 
+from .base import ChuteScopePanel
 
-class CHUTESCOPE_PT_take(bpy.types.Panel):
+
+class CHUTESCOPE_PT_take(ChuteScopePanel, bpy.types.Panel):
     bl_label = "Take"
     bl_idname = "CHUTESCOPE_PT_take"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "ChuteScope"
 
     def draw(self, context):
         layout = self.layout
