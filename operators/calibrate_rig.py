@@ -2,8 +2,8 @@
 import bpy
 
 from ..addon.jobs import Cancelled, Job
+from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
-from ..core.take import load_take
 
 
 def _calibrate(take, model, progress=None):
@@ -22,7 +22,7 @@ def calibration_unavailable(context) -> str | None:
     if not state.take_path:
         return "Import a take first"
     try:
-        take = load_take(state.take_path)
+        take = scene_take(context.scene)
     except ChuteScopeError as exc:
         return str(exc)
     if not take.calibration_board or not take.calibration_sources:
@@ -48,7 +48,7 @@ class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
         return reason is None
 
     def execute(self, context):
-        take = load_take(context.scene.chutescope.take_path)
+        take = scene_take(context.scene)
         state = context.scene.chutescope_calibration
         job = Job(_calibrate, take, state.model)
         state.status, state.message = "running", ""
@@ -95,7 +95,7 @@ class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
             if cam.name in objects:
                 apply_camera(objects[cam.name], cam)
         state.status, state.rms_px = "done", report["rms_px"]
-        state.report_path = str(load_take(context.scene.chutescope.take_path).analysis_dir / "calibration" / "report.json")
+        state.report_path = str(scene_take(context.scene).analysis_dir / "calibration" / "report.json")
         state.cameras.clear()
         worst = []
         for c in report["cameras"]:
@@ -130,7 +130,7 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
         from ..addon.scene_builder import take_cameras
         from ..core.calibration_overlay import write_overlays
 
-        take = load_take(context.scene.chutescope.take_path)
+        take = scene_take(context.scene)
         showing = context.scene.chutescope_calibration.showing_detections
         try:
             first = {} if showing else write_overlays(take.analysis_dir / "calibration", take.calibration_sources,
