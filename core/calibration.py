@@ -507,11 +507,13 @@ def _report(rig, prob, obs, residual, err, inlier, std, model, warnings) -> dict
             "distance_to_cam1_m": rel[c]["distance_m"], "angle_to_cam1_deg": rel[c]["angle_deg"],
         })
     images = []
+    ends = np.cumsum([len(o.ids) for o in obs])  # points are stored observation by observation
     for k, o in enumerate(obs):
-        m = prob.obs_of_point == k
+        rows = slice(ends[k] - len(o.ids), ends[k])
+        e, ok = err[rows], inlier[rows]
         images.append({"camera": rig[o.camera].name, "placement": int(o.placement), "label": o.label,
-                       "n_points": int(m.sum()), "outliers": int((m & ~inlier).sum()),
-                       "rms_px": float(np.sqrt(np.mean(err[m & inlier] ** 2))) if (m & inlier).any() else None})
+                       "n_points": len(o.ids), "outliers": int((~ok).sum()),
+                       "rms_px": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None})
     return {"rms_px": float(np.sqrt(np.mean(err[inlier] ** 2))), "mean_error_px": float(np.mean(err[inlier])),
             "n_points": int(len(err)), "n_outliers": int((~inlier).sum()), "model": model,
             "n_parameters": int(prob.n_params), "n_placements": len(prob.placements),
