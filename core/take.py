@@ -90,7 +90,7 @@ class Take:
         from .rig_io import load_rig
 
         rig = load_rig(self.calibration, format=self.calibration_format, units=self.calibration_units)
-        check_names_match(rig, self.camera_names, self.calibration, self.file)
+        check_names_match(rig, self.camera_names, self.calibration)
         return Rig([rig[n] for n in self.camera_names], source=str(self.calibration))
 
     @cached_property
@@ -134,7 +134,7 @@ class Take:
         _ = self.time_base
 
 
-def check_names_match(rig: Rig, names: list[str], calibration: Path, take_file: Path | None) -> None:
+def check_names_match(rig: Rig, names: list[str], calibration: Path) -> None:
     missing = [n for n in names if n not in rig.names]
     if missing:
         raise InputError(f"the calibration has no camera named {', '.join(map(repr, missing))}; it has "
