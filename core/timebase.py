@@ -261,7 +261,6 @@ def build_time_base(camera_names: list[str], frame_counts: list[int], *, fps: fl
                 raise InputError(f"timestamp file lists {len(t)} frames but the source has {count}",
                                  path=timestamp_files.get(name), camera=name,
                                  fix="the timestamp file must have one row per recorded frame")
-            own_fps = source_fps.get(name) or fps
             timing = resequence(name, t + offset, period, timestamp_files.get(name))
             timing.has_timestamps = True
         else:
