@@ -1,0 +1,1 @@
+"""Benchmarks and reference pipelines that ChuteScope's own reconstruction is measured against."""
