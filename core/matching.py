@@ -1,0 +1,183 @@
+"""Pairwise feature matching guided by the calibrated rig (paper 001, Sec. IV.C).
+
+For a feature of camera i, its match in camera j can only lie on the segment of the epipolar
+line between the projections of the feature's ray at the nearest and farthest depth the user
+allows. Candidates are the features of j within `gate_px` of that segment (a k-d tree query
+per piece of the segment), so matching costs grow with the number of features, not with its
+square, and repetitive fabric texture elsewhere in the image never competes. Among the
+candidates: Lowe's ratio test (in both directions), mutual best match, and a Sampson-distance
+gate on the undistorted image coordinates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .camera import Camera
+
+
+@dataclass
+class MatchOptions:
+    ratio: float = 0.85                   # Lowe ratio on RootSIFT distances, among epipolar candidates
+    max_descriptor_distance: float = 0.75  # a lone candidate must at least be this similar
+    gate_px: float = 2.0                  # Sampson distance, pixels
+    depth_range_m: tuple[float, float] = (5.0, 1000.0)  # along camera i's axis
+    piece_px: float = 24.0                # epipolar segment pieces per k-d tree query
+
+
+@dataclass
+class PairMatches:
+    i: int
+    j: int
+    idx_i: np.ndarray       # (n,) feature indices in camera i
+    idx_j: np.ndarray
+    distance: np.ndarray    # descriptor distance
+    sampson_px: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.idx_i)
+
+
+def normalized(cam: Camera, xy: np.ndarray) -> np.ndarray:
+    """Distorted pixels -> undistorted normalized coordinates (NaN where the model does not invert)."""
+    return cam.undistort_normalized(cam.pixels_to_normalized(xy))
+
+
+def relative_pose(ci: Camera, cj: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) with X_j = R X_i + t (camera frames)."""
+    R = cj.R @ ci.R.T
+    return R, cj.t - R @ ci.t
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def sampson_px(ci: Camera, cj: Camera, xn_i: np.ndarray, xn_j: np.ndarray) -> np.ndarray:
+    """First-order geometric epipolar error of normalized correspondences, in pixels of the
+    cameras' mean focal length (each image's error scaled by its own focal length)."""
+    R, t = relative_pose(ci, cj)
+    E = _skew(t) @ R
+    fi, fj = 0.5 * (ci.fx + ci.fy), 0.5 * (cj.fx + cj.fy)
+    a = np.column_stack([xn_i, np.ones(len(xn_i))])
+    b = np.column_stack([xn_j, np.ones(len(xn_j))])
+    Ea = a @ E.T          # epipolar lines in j
+    Eb = b @ E            # epipolar lines in i
+    num = np.einsum("ij,ij->i", b, Ea)
+    den = (Ea[:, 0] ** 2 + Ea[:, 1] ** 2) * fj ** -2 + (Eb[:, 0] ** 2 + Eb[:, 1] ** 2) * fi ** -2
+    return np.abs(num) / np.sqrt(np.maximum(den, 1e-300))
+
+
+def _segments(ci: Camera, cj: Camera, xn_i: np.ndarray, depth_range) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per feature of i: ends of its ray's image in j (ideal pixels of j) and whether any part
+    of the depth range lies in front of camera j."""
+    R, t = relative_pose(ci, cj)
+    d = np.column_stack([xn_i, np.ones(len(xn_i))]) @ R.T       # ray direction in j per unit depth in i
+    z0, z1 = depth_range
+    eps = 1e-6
+    # depth in j must be positive: d_z z + t_z > 0
+    dz = d[:, 2]
+    lo = np.full(len(d), z0, dtype=float)
+    hi = np.full(len(d), z1, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_zero = -t[2] / dz
+    front_after = dz > 0
+    lo = np.where(front_after, np.maximum(lo, z_zero + eps), lo)
+    hi = np.where(~front_after & (dz < 0), np.minimum(hi, z_zero - eps), hi)
+    valid = (hi > lo) & np.isfinite(lo) & np.isfinite(hi)
+
+    def ends(z):
+        p = d * z[:, None] + t
+        return np.column_stack([p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]])
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = ends(np.where(valid, lo, 1.0)), ends(np.where(valid, hi, 2.0))
+    K = np.array([[cj.fx, cj.skew], [0.0, cj.fy]])
+    c = np.array([cj.cx, cj.cy])
+    return a @ K.T + c, b @ K.T + c, valid & np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+
+
+def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, valid: np.ndarray,
+                gate: float, piece: float) -> tuple[np.ndarray, np.ndarray]:
+    """All (feature of i, feature of j) pairs with j's feature within `gate` of i's segment."""
+    idx = np.nonzero(valid)[0]
+    seg = b[idx] - a[idx]
+    length = np.linalg.norm(seg, axis=1)
+    n_piece = np.maximum(1, np.ceil(length / piece)).astype(int)
+    owner = np.repeat(idx, n_piece)
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(n_piece) - n_piece, n_piece)
+    frac = (k + 0.5) / np.repeat(n_piece, n_piece)
+    centres = np.repeat(a[idx], n_piece, axis=0) + frac[:, None] * np.repeat(seg, n_piece, axis=0)
+    radius = np.repeat(length / n_piece / 2 + gate, n_piece)
+    hits = tree.query_ball_point(centres, radius, return_sorted=False)
+    counts = np.fromiter((len(h) for h in hits), dtype=int, count=len(hits))
+    if counts.sum() == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    ii = np.repeat(owner, counts)
+    jj = np.concatenate([np.asarray(h, dtype=int) for h in hits if len(h)])
+    key = np.unique(ii.astype(np.int64) * len(pix_j) + jj)
+    ii, jj = key // len(pix_j), key % len(pix_j)
+    # exact distance to the segment
+    p = pix_j[jj] - a[ii]
+    s = b[ii] - a[ii]
+    u = np.clip(np.einsum("ij,ij->i", p, s) / np.maximum(np.einsum("ij,ij->i", s, s), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(p - u[:, None] * s, axis=1)
+    keep = dist <= gate
+    return ii[keep].astype(int), jj[keep].astype(int)
+
+
+def _best_two(owner: np.ndarray, dist: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per owner (0..n-1): index (into the pair list) of the best pair, best and second-best distance."""
+    order = np.lexsort((dist, owner))
+    o = owner[order]
+    first = np.ones(len(o), bool)
+    first[1:] = o[1:] != o[:-1]
+    best = np.full(n, -1, dtype=int)
+    d1 = np.full(n, np.inf)
+    d2 = np.full(n, np.inf)
+    best[o[first]] = order[first]
+    d1[o[first]] = dist[order[first]]
+    second = np.zeros(len(o), bool)
+    second[1:] = ~first[1:] & first[:-1]
+    d2[o[second]] = dist[order[second]]
+    return best, d1, d2
+
+
+def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.ndarray, xn_j: np.ndarray,
+               options: MatchOptions, gate_px: float | None = None) -> PairMatches:
+    """Matches between two cameras' features (xn_*: their undistorted normalized coordinates)."""
+    gate = options.gate_px if gate_px is None else gate_px
+    empty = PairMatches(i, j, np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    ok_i = np.all(np.isfinite(xn_i), 1)
+    ok_j = np.all(np.isfinite(xn_j), 1)
+    if ok_i.sum() == 0 or ok_j.sum() == 0:
+        return empty
+    pix_j = np.where(ok_j[:, None], cj.normalized_to_pixels(np.where(ok_j[:, None], xn_j, 0.0)), 1e12)
+    a, b, valid = _segments(ci, cj, np.where(ok_i[:, None], xn_i, 0.0), options.depth_range_m)
+    valid &= ok_i
+    ii, jj = _candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, options.piece_px)
+    if len(ii) == 0:
+        return empty
+    di = feat_i.descriptors[ii]
+    dj = feat_j.descriptors[jj]
+    dist = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("ij,ij->i", di, dj), 0.0))
+    best_i, d1_i, d2_i = _best_two(ii, dist, len(xn_i))
+    best_j, d1_j, d2_j = _best_two(jj, dist, len(xn_j))
+    pairs = best_i[best_i >= 0]
+    mutual = best_j[jj[pairs]] == pairs
+    pairs = pairs[mutual]
+    a_idx, b_idx = ii[pairs], jj[pairs]
+    d = dist[pairs]
+
+    def passes(d1, d2):
+        lone = ~np.isfinite(d2)
+        return np.where(lone, d1 <= options.max_descriptor_distance,
+                        (d1 < options.ratio * d2) & (d1 <= options.max_descriptor_distance))
+
+    keep = passes(d1_i[a_idx], d2_i[a_idx]) & passes(d1_j[b_idx], d2_j[b_idx])
+    a_idx, b_idx, d = a_idx[keep], b_idx[keep], d[keep]
+    s = sampson_px(ci, cj, xn_i[a_idx], xn_j[b_idx])
+    keep = s <= gate
+    return PairMatches(i, j, a_idx[keep], b_idx[keep], d[keep], s[keep])

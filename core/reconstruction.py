@@ -1,0 +1,210 @@
+"""Reconstruction of one synchronized frame set into the paper's two clouds (Sec. IV.C):
+features in every camera -> epipolar-guided pairwise matches for every camera pair ->
+cycle-consistent tracks -> triangulation -> cleaning, each rejection counted by reason.
+
+    pairwise: every pairwise match, triangulated from its two views (coverage)
+    triplet:  every cycle-consistent track of three or more views (accuracy)
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from itertools import combinations
+
+import numpy as np
+
+from .camera import Rig
+from .cloud_store import Cloud, FrameClouds
+from .features import Features, SiftOptions, detect_sift
+from .matching import MatchOptions, PairMatches, match_pair, normalized
+from .tracks import build_tracks
+from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, triangulate
+
+
+@dataclass
+class CleanOptions:
+    max_reproj_px: float = 0.5     # the paper's backprojection limit
+    min_angle_deg: float = 0.05    # rays closer to parallel than this give no depth
+    depth_range_m: tuple[float, float] | None = None   # None: the matching's depth range
+
+
+@dataclass
+class ReconstructOptions:
+    sift: SiftOptions = field(default_factory=SiftOptions)
+    match: MatchOptions = field(default_factory=MatchOptions)
+    clean: CleanOptions = field(default_factory=CleanOptions)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "ReconstructOptions":
+        d = d or {}
+        match = dict(d.get("match", {}))
+        if "depth_range_m" in match:
+            match["depth_range_m"] = tuple(match["depth_range_m"])
+        clean = dict(d.get("clean", {}))
+        if clean.get("depth_range_m") is not None:
+            clean["depth_range_m"] = tuple(clean["depth_range_m"])
+        return cls(SiftOptions(**d.get("sift", {})), MatchOptions(**match), CleanOptions(**clean))
+
+
+@dataclass
+class FrameFeatures:
+    features: list[Features]
+    normalized: list[np.ndarray]
+
+
+def frame_features(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
+                   sift: SiftOptions, masks: dict[str, np.ndarray] | None = None) -> FrameFeatures:
+    feats, norms = [], []
+    for cam in rig:
+        f = detect_sift(images[cam.name], full_scales[cam.name], cam.name, sift,
+                        None if masks is None else masks.get(cam.name))
+        feats.append(f)
+        norms.append(normalized(cam, f.xy))
+    return FrameFeatures(feats, norms)
+
+
+def match_all_pairs(ff: FrameFeatures, rig: Rig, options: MatchOptions, gate_px: float | None = None,
+                    views: list[int] | None = None) -> list[PairMatches]:
+    views = list(range(len(rig))) if views is None else views
+    return [match_pair(rig[i], rig[j], i, j, ff.features[i], ff.features[j], ff.normalized[i], ff.normalized[j],
+                       options, gate_px) for i, j in combinations(views, 2)]
+
+
+def _cloud(X: np.ndarray, uv: np.ndarray, xn_views: np.ndarray, inten: np.ndarray, cams, camera_bits: np.ndarray,
+           clean: CleanOptions, depth_range) -> tuple[Cloud, dict]:
+    """Quality figures of triangulated points and the cleaning, counted by reason."""
+    seen = np.all(np.isfinite(uv), axis=2)
+    err = reprojection_px(X, uv, cams)
+    rms = np.sqrt(np.nanmean(err ** 2, axis=1)) if len(X) else np.zeros(0)
+    depth = depth_in_views(X, cams) if len(X) else np.zeros((0, len(cams)))
+    angle = max_ray_angle_deg(X, seen, cams) if len(X) else np.zeros(0)
+    lo, hi = clean.depth_range_m or depth_range
+    reasons = {}
+    bad = ~np.all(np.isfinite(X), axis=1)
+    reasons["not_triangulated"] = int(bad.sum())
+    behind = ~bad & np.any(seen & ~(depth > 0), axis=1)
+    reasons["behind_camera"] = int(behind.sum())
+    bad |= behind
+    out_of_range = ~bad & ((depth[:, 0] < lo) | (depth[:, 0] > hi)) if len(X) else np.zeros(0, bool)
+    reasons["depth_range"] = int(out_of_range.sum())
+    bad |= out_of_range
+    small_angle = ~bad & (angle < clean.min_angle_deg)
+    reasons["triangulation_angle"] = int(small_angle.sum())
+    bad |= small_angle
+    high = ~bad & ~(rms <= clean.max_reproj_px)
+    reasons["reprojection_error"] = int(high.sum())
+    bad |= high
+    keep = ~bad
+    cam0 = cams[0]
+    cloud = Cloud(xyz=X[keep], reproj_px=rms[keep], n_views=seen[keep].sum(axis=1), cameras=camera_bits[keep],
+                  intensity=inten[keep], depth_m=cam0.world_to_camera(X[keep])[:, 2] if keep.any() else np.zeros(0),
+                  angle_deg=angle[keep])
+    return cloud, {"triangulated": int(len(X)), "kept": int(keep.sum()), "rejected": reasons}
+
+
+def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
+                          options: ReconstructOptions | None = None, masks=None) -> FrameClouds:
+    """Both clouds of one frame set. `images` may lack cameras (dropped frames): the others
+    are used. Returns FrameClouds with frame=-1 (the caller sets it) and the stage figures."""
+    opt = options or ReconstructOptions()
+    present = [c for c, cam in enumerate(rig) if cam.name in images]
+    sub = Rig([rig[c] for c in present])
+    timing = {}
+    t0 = time.perf_counter()
+    ff = frame_features({n: images[n] for n in sub.names}, full_scales, sub, opt.sift, masks)
+    timing["features_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pairs = match_all_pairs(ff, sub, opt.match)
+    timing["matching_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tracks = build_tracks(pairs, [len(f) for f in ff.features]) if len(sub) >= 3 else None
+    timing["triplets_s"] = time.perf_counter() - t0
+    V = len(sub)
+    n_cam = len(rig)
+
+    t0 = time.perf_counter()
+    # pairwise: one two-view point per match of every pair
+    uv_p, xn_p, inten_p, bits_p = [], [], [], []
+    for p in pairs:
+        n = len(p)
+        uv = np.full((n, V, 2), np.nan)
+        xn = np.full((n, V, 2), np.nan)
+        uv[:, p.i] = ff.features[p.i].xy[p.idx_i]
+        uv[:, p.j] = ff.features[p.j].xy[p.idx_j]
+        xn[:, p.i] = ff.normalized[p.i][p.idx_i]
+        xn[:, p.j] = ff.normalized[p.j][p.idx_j]
+        uv_p.append(uv)
+        xn_p.append(xn)
+        inten_p.append(0.5 * (ff.features[p.i].intensity[p.idx_i] + ff.features[p.j].intensity[p.idx_j]))
+        bits_p.append(np.full(n, (1 << present[p.i]) | (1 << present[p.j]), dtype=np.uint32))
+    cat = (lambda a, shape: np.concatenate(a) if a else np.zeros(shape))
+    uv_p, xn_p = cat(uv_p, (0, V, 2)), cat(xn_p, (0, V, 2))
+    inten_p, bits_p = cat(inten_p, (0,)), cat(bits_p, (0,)).astype(np.uint32)
+    X_p = triangulate(xn_p, list(sub))
+
+    # triplet: cycle-consistent tracks
+    if tracks is not None and len(tracks):
+        F = tracks.features
+        seen = F >= 0
+        uv_t = np.full((len(F), V, 2), np.nan)
+        xn_t = np.full((len(F), V, 2), np.nan)
+        inten_t = np.zeros(len(F))
+        for v in range(V):
+            s = seen[:, v]
+            uv_t[s, v] = ff.features[v].xy[F[s, v]]
+            xn_t[s, v] = ff.normalized[v][F[s, v]]
+            inten_t[s] += ff.features[v].intensity[F[s, v]]
+        inten_t /= seen.sum(axis=1)
+        bits_t = (seen * (1 << np.array(present, dtype=np.int64))[None, :]).sum(axis=1).astype(np.uint32)
+    else:
+        uv_t = xn_t = np.zeros((0, V, 2))
+        inten_t, bits_t = np.zeros(0), np.zeros(0, np.uint32)
+    X_t = triangulate(xn_t, list(sub))
+    timing["triangulation_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    cams = list(sub)
+    pw, pw_stats = _cloud(X_p, uv_p, xn_p, inten_p, cams, bits_p, opt.clean, opt.match.depth_range_m)
+    tr, tr_stats = _cloud(X_t, uv_t, xn_t, inten_t, cams, bits_t, opt.clean, opt.match.depth_range_m)
+    timing["cleaning_s"] = time.perf_counter() - t0
+    n_matches = {f"{sub[p.i].name}-{sub[p.j].name}": len(p) for p in pairs}
+    in_tracks = 0
+    if tracks is not None and len(tracks):
+        in_tracks = int(sum(((tracks.features[:, p.i] >= 0) & (tracks.features[:, p.j] >= 0)).sum() for p in pairs))
+    meta = {
+        "cameras_used": sub.names,
+        "cameras_missing": [cam.name for cam in rig if cam.name not in images],
+        "n_features": {f.camera: len(f) for f in ff.features},
+        "n_matches": n_matches,
+        "n_tracks": 0 if tracks is None else len(tracks),
+        "tracks_rejected": {} if tracks is None else tracks.rejected,
+        "pairwise_matches_in_tracks": in_tracks,
+        "share_of_pairwise_in_triplets": in_tracks / max(1, sum(n_matches.values())),
+        "pairwise": pw_stats,
+        "triplet": tr_stats,
+        "timing_s": timing,
+        "n_cameras_rig": n_cam,
+    }
+    return FrameClouds(frame=-1, clouds={"pairwise": pw, "triplet": tr}, meta=meta)
+
+
+def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
+                   options: ReconstructOptions, gate_px: float, masks=None) -> tuple[np.ndarray, dict]:
+    """Undistorted normalized coordinates (n, V, 2) of the cycle-consistent tracks of one
+    complete frame set, matched with a wide epipolar gate (the rig's poses are not trusted
+    yet): the input of pose correction."""
+    ff = frame_features(images, full_scales, rig, options.sift, masks)
+    pairs = match_all_pairs(ff, rig, options.match, gate_px=gate_px)
+    tracks = build_tracks(pairs, [len(f) for f in ff.features])
+    F = tracks.features
+    xn = np.full((len(F), len(rig), 2), np.nan)
+    for v in range(len(rig)):
+        s = F[:, v] >= 0
+        xn[s, v] = ff.normalized[v][F[s, v]]
+    stats = {"n_features": {f.camera: len(f) for f in ff.features},
+             "n_matches": {f"{rig[p.i].name}-{rig[p.j].name}": len(p) for p in pairs},
+             "n_tracks": len(F), "tracks_rejected": tracks.rejected}
+    return xn, stats
