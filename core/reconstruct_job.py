@@ -1,0 +1,292 @@
+"""The take-level reconstruction job: pose correction over the flight, then both clouds of
+every frame set, written per frame under TAKE/analysis/clouds/ (see cloud_store).
+
+    run_reconstruction(take, frames=None, workers=None, scheduler=None, config=None, progress=None)
+
+Stages (paper 001, Sec. IV.C):
+1. Pose correction, once per take (TAKE/analysis/pose_correction/): triplets of a sample of
+   complete frame sets spread over the requested range, matched with an epipolar gate wide
+   enough for the in-flight drift (`pose_search_deg`), a random sample of up to
+   `max_triplets` of them, and the rotations of cameras 2..N refined (core.pose_correction).
+   The corrected rig is written beside its report and used by every frame; a later run reuses
+   it unless asked to redo it.
+2. Per frame set: features, pairwise matches with the tight gate, triplets, triangulation,
+   cleaning (core.reconstruction). Each frame is a pure function of (take, frame set, options,
+   rig file), so it runs in a process pool or on a Dask cluster; a finished frame is skipped by
+   the next run, a failed one is recorded with its reason and retried by the next run.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Rig
+from .cloud_store import failed_frames, finished_frames, frame_file, read_frame_clouds, write_failure, \
+    write_frame_clouds
+from .errors import ChuteScopeError, InputError
+from .reconstruction import ReconstructOptions, frame_triplets, reconstruct_frame_set
+from .take import Take, load_take, write_atomic
+
+POSE_DIR = "pose_correction"
+POSE_RIG = "rig_corrected.toml"
+POSE_REPORT = "report.json"
+RUN_LOG = "reconstruct_run.json"
+
+
+@dataclass
+class ReconstructConfig:
+    options: ReconstructOptions = field(default_factory=ReconstructOptions)
+    pose_correction: bool = True
+    redo_pose: bool = False
+    pose_frames: int = 40              # complete frame sets sampled for pose correction
+    pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
+    max_triplets: int = 100_000
+    seed: int = 0
+    flat_field: str = "auto"           # auto: when the take has gain maps; on; off
+    masks: dict[str, str] = field(default_factory=dict)   # camera -> region-of-interest image
+    redo: bool = False                 # recompute frames that are already finished
+
+    def options_dict(self) -> dict:
+        return self.options.as_dict()
+
+
+def clouds_dir(take: Take) -> Path:
+    return take.analysis_dir / "clouds"
+
+
+def pose_dir(take: Take) -> Path:
+    return take.analysis_dir / POSE_DIR
+
+
+def parse_frames(spec: str | None, n_sets: int) -> list[int]:
+    """'A:B[:STEP]' (B exclusive, either end may be empty) or 'K' -> frame-set indices."""
+    if spec is None or spec == "":
+        return list(range(n_sets))
+    try:
+        parts = [p.strip() for p in str(spec).split(":")]
+        if len(parts) == 1:
+            k = int(parts[0])
+            sel = [k]
+        elif len(parts) in (2, 3):
+            a = int(parts[0]) if parts[0] else 0
+            b = int(parts[1]) if parts[1] else n_sets
+            step = int(parts[2]) if len(parts) == 3 and parts[2] else 1
+            if step <= 0:
+                raise ValueError
+            sel = list(range(a, min(b, n_sets), step))
+        else:
+            raise ValueError
+    except ValueError:
+        raise InputError(f"frame range {spec!r} is not A:B[:STEP] or a single frame",
+                         fix="e.g. --frames 0:500 or --frames 100:2000:10") from None
+    bad = [k for k in sel if not 0 <= k < n_sets]
+    if bad or not sel:
+        raise InputError(f"frame range {spec!r} selects no frame sets of the take's 0..{n_sets - 1}",
+                         fix="choose frames inside the take")
+    return sel
+
+
+# ---- per-process state (workers load the take once) -------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _take(root: str) -> Take:
+    return load_take(root)
+
+
+@functools.lru_cache(maxsize=4)
+def _rig(path: str, names: tuple[str, ...]) -> Rig:
+    from .rig_io import load_rig
+
+    rig = load_rig(path, format="anipose")
+    return Rig([rig[n] for n in names], source=path)
+
+
+@functools.lru_cache(maxsize=16)
+def _mask(path: str) -> np.ndarray:
+    import cv2
+
+    m = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise InputError("region-of-interest mask is not a readable image", path=path,
+                         fix="give a grey or black-and-white image of the camera's frame size (white = search)")
+    return m
+
+
+def _use_flat_field(take: Take, mode: str) -> bool:
+    if mode == "off":
+        return False
+    from .flat_field import flat_field_path
+
+    have = all(flat_field_path(take, n).is_file() for n in take.camera_names)
+    if mode == "on" and not have:
+        raise InputError("flat-field correction was asked for but the take has no gain maps", path=take.file,
+                         fix="run `bin/chutescope flatfield TAKE` first")
+    return have
+
+
+def _read_set(take: Take, k: int, flat_field: bool) -> tuple[dict, dict, dict]:
+    """Images of frame set k that could be read; per camera why one is missing."""
+    fs = take.time_base.frame_set(k)
+    images, missing = {}, {}
+    for name, index in fs.frames.items():
+        if index is None:
+            missing[name] = fs.status[name]
+            continue
+        try:
+            images[name] = take.read_frame(name, index, flat_field=flat_field)
+        except ChuteScopeError as e:
+            missing[name] = f"unreadable: {e}"
+        except Exception as e:  # a decoder failing on a corrupt frame: the others still count
+            missing[name] = f"unreadable: {type(e).__name__}: {e}"
+    full = {n: take.sources[n].full_scale for n in images}
+    return images, full, missing
+
+
+def _masks(config_masks: dict) -> dict | None:
+    return {n: _mask(p) for n, p in config_masks.items()} or None
+
+
+def pose_task(root: str, options: dict, gate_px_per_camera: list[float], flat_field: bool, masks: dict,
+              k: int) -> dict:
+    take = _take(root)
+    images, full, missing = _read_set(take, k, flat_field)
+    if missing:
+        raise InputError(f"frame set is incomplete ({', '.join(f'{n}: {m}' for n, m in missing.items())})", frame=k)
+    rig = take.rig
+    gate = float(max(gate_px_per_camera))
+    xn, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks))
+    return {"frame": k, "xn": xn, "stats": stats}
+
+
+def frame_task(root: str, options: dict, rig_file: str | None, flat_field: bool, masks: dict, stamp: str,
+               k: int) -> dict:
+    take = _take(root)
+    rig = _rig(rig_file, tuple(take.camera_names)) if rig_file else take.rig
+    images, full, missing = _read_set(take, k, flat_field)
+    if len(images) < 2:
+        raise InputError(f"only {len(images)} camera(s) have this frame set "
+                         f"({', '.join(f'{n}: {m}' for n, m in missing.items())}); two or more are needed", frame=k)
+    result = reconstruct_frame_set(images, full, rig, ReconstructOptions.from_dict(options), _masks(masks))
+    fs = take.time_base.frame_set(k)
+    result.frame = k
+    result.meta.update({"time_s": fs.time_s, "camera_frames": fs.frames, "cameras_not_used": missing,
+                        "flat_field": flat_field, "rig": rig_file or str(take.calibration), "stamp": stamp})
+    write_frame_clouds(clouds_dir(take), result)
+    return {"frame": k, "pairwise": len(result.clouds["pairwise"]), "triplet": len(result.clouds["triplet"]),
+            "n_matches": result.meta["n_matches"], "timing_s": result.meta["timing_s"]}
+
+
+def _stamp(options: dict, rig_file: str | None, flat_field: bool, masks: dict) -> str:
+    text = json.dumps({"options": options, "rig": Path(rig_file).read_text() if rig_file else None,
+                       "flat_field": flat_field, "masks": masks}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_field: bool, workers, scheduler,
+                progress) -> tuple[str | None, dict]:
+    """Corrected rig file (or None) and the report."""
+    from .frame_runner import run_frames
+    from .pose_correction import correct_poses
+    from .rig_io import save_rig
+
+    out = pose_dir(take)
+    rig_path, report_path = out / POSE_RIG, out / POSE_REPORT
+    if not config.pose_correction:
+        return None, {"status": "off"}
+    if rig_path.is_file() and report_path.is_file() and not config.redo_pose:
+        report = json.loads(report_path.read_text())
+        return str(rig_path), dict(report, status="reused")
+    if len(take.rig) < 3:
+        return None, {"status": "skipped", "reason": "pose correction needs three or more cameras"}
+    tb = take.time_base
+    complete = [k for k in frames if bool(np.all(tb.frame_index[:, k] >= 0))]
+    if not complete:
+        return None, {"status": "skipped", "reason": "no complete frame set in the requested frames"}
+    n = min(config.pose_frames, len(complete))
+    pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
+    gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
+             for c in take.rig]
+    task = functools.partial(pose_task, str(take.root), config.options_dict(), gates, flat_field, config.masks)
+    summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
+                         label="pose-correction frames")
+    xs, owners = [], []
+    for k, res in sorted(summary.results.items()):
+        xs.append(res["xn"])
+        owners.append(np.full(len(res["xn"]), k))
+    V = len(take.rig)
+    xn = np.concatenate(xs) if xs else np.zeros((0, V, 2))
+    try:
+        pc = correct_poses(xn, take.rig, frames=np.concatenate(owners) if owners else None,
+                           max_triplets=config.max_triplets, seed=config.seed)
+    except InputError as e:
+        return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
+    report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
+                  pose_search_deg=config.pose_search_deg, flat_field=flat_field,
+                  calibration=str(take.calibration))
+    out.mkdir(parents=True, exist_ok=True)
+    save_rig(pc.rig, rig_path, format="anipose")
+    write_atomic(report_path, json.dumps(report, indent=1))
+    return str(rig_path), dict(report, status="computed")
+
+
+def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, config: ReconstructConfig | None = None,
+                       progress=None) -> dict:
+    """Reconstruct the take's frame sets (`frames`: 'A:B[:STEP]', a list of indices or None
+    for all). Returns a summary; per-frame results are in clouds_dir(take)."""
+    from .frame_runner import run_frames
+
+    take = take if isinstance(take, Take) else load_take(take)
+    config = config or ReconstructConfig()
+    t_start = time.time()
+    n_sets = take.time_base.n_sets
+    sel = parse_frames(frames, n_sets) if frames is None or isinstance(frames, str) else \
+        parse_frames(None, n_sets) if len(frames) == 0 else [int(k) for k in frames]
+    bad = [k for k in sel if not 0 <= k < n_sets]
+    if bad:
+        raise InputError(f"frame sets {bad[:5]} are outside the take's 0..{n_sets - 1}", path=take.file)
+    flat_field = _use_flat_field(take, config.flat_field)
+    for name, path in config.masks.items():
+        take.camera(name)
+        m = _mask(str(path))
+        if (m.shape[1], m.shape[0]) != take.rig[name].size:
+            raise InputError(f"mask is {m.shape[1]}x{m.shape[0]} but the camera's frames are "
+                             f"{take.rig[name].width}x{take.rig[name].height}", path=path, camera=name,
+                             fix="give a mask of the frame's size")
+    rig_file, pose_report = _pose_stage(take, sel, config, flat_field, workers, scheduler, progress)
+    options = config.options_dict()
+    masks = {n: str(p) for n, p in config.masks.items()}
+    stamp = _stamp(options, rig_file, flat_field, masks)
+    out = clouds_dir(take)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def is_done(k: int) -> bool:
+        if config.redo or not frame_file(out, k).is_file():
+            return False
+        try:
+            return read_frame_clouds(frame_file(out, k)).meta.get("stamp") == stamp
+        except InputError:
+            return False
+
+    def on_failure(k: int, reason: str) -> None:
+        write_failure(out, k, reason, stamp=stamp)
+
+    task = functools.partial(frame_task, str(take.root), options, rig_file, flat_field, masks, stamp)
+    summary = run_frames(task, sel, is_done=is_done, workers=workers, scheduler=scheduler, progress=progress,
+                         on_failure=on_failure, label="frame sets")
+    result = {
+        "take": str(take.root), "clouds_dir": str(out), "frames_requested": len(sel),
+        "frames_done": summary.done, "frames_skipped": summary.skipped,
+        "frames_failed": [[int(k), str(r)] for k, r in summary.failed],
+        "seconds": time.time() - t_start, "rate_frames_per_s": summary.rate,
+        "pose_correction": pose_report, "rig": rig_file or str(take.calibration), "flat_field": flat_field,
+        "stamp": stamp, "config": {"options": options, **{k: v for k, v in asdict(config).items() if k != "options"}},
+        "finished_frames_on_disk": len(finished_frames(out)), "failed_frames_on_disk": len(failed_frames(out)),
+    }
+    write_atomic(take.analysis_dir / RUN_LOG, json.dumps(result, indent=1, default=str))
+    return result
