@@ -36,14 +36,52 @@ class ChuteScopeCalibrationState(bpy.types.PropertyGroup):
     cameras: bpy.props.CollectionProperty(type=ChuteScopeCameraResult)
 
 
-CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState)
+def _display_updater(*settings):
+    def update(self, context):
+        from .point_cloud import apply_scene_display
+
+        apply_scene_display(context.scene, settings=settings)
+    return update
+
+
+class ChuteScopeReconstructionState(bpy.types.PropertyGroup):
+    status: bpy.props.StringProperty(name="Status", default="not run")
+    message: bpy.props.StringProperty(name="Message")
+    progress: bpy.props.StringProperty(name="Progress")
+    use_frame_range: bpy.props.BoolProperty(name="Frame Range", default=False,
+                                            description="Reconstruct only the frame sets from First to Last "
+                                                        "(otherwise every frame set of the take)")
+    frame_first: bpy.props.IntProperty(name="First", default=0, min=0, description="First frame set to reconstruct")
+    frame_last: bpy.props.IntProperty(name="Last", default=0, min=0, description="Last frame set to reconstruct")
+    workers: bpy.props.IntProperty(name="Workers", default=1, min=0, max=256,
+                                   description="Worker processes for the per-frame work (0 = automatic)")
+    show_pairwise: bpy.props.BoolProperty(name="Pairwise", default=True, update=_display_updater("visibility"),
+                                          description="Show the pairwise cloud (every cleaned two-view match)")
+    show_triplet: bpy.props.BoolProperty(name="Triplet", default=True, update=_display_updater("visibility"),
+                                         description="Show the triplet cloud (cycle-consistent tracks of 3+ views)")
+    trailing_frames: bpy.props.IntProperty(name="Trailing Frames", default=1, min=1, soft_max=100,
+                                           update=_display_updater("trailing_frames"),
+                                           description="Frames shown up to the current one (1 = current frame only)")
+    point_radius: bpy.props.FloatProperty(name="Point Radius", default=0.03, min=0.0, soft_max=0.5, precision=3,
+                                          subtype="DISTANCE", unit="LENGTH", update=_display_updater("point_radius"),
+                                          description="Radius of the displayed points, metres")
+    color_by: bpy.props.EnumProperty(name="Color By", default="depth", update=_display_updater("color_by"), items=[
+        ("depth", "Depth", "Distance along camera 1's optical axis, metres"),
+        ("reprojection", "Reprojection Error", "RMS reprojection error of the point, pixels"),
+        ("views", "Views", "Cameras the point is triangulated from"),
+        ("intensity", "Intensity", "Mean image brightness at the observations")])
+
+
+CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState, ChuteScopeReconstructionState)
 
 
 def register():
     bpy.types.Scene.chutescope = bpy.props.PointerProperty(type=ChuteScopeSceneState)
     bpy.types.Scene.chutescope_calibration = bpy.props.PointerProperty(type=ChuteScopeCalibrationState)
+    bpy.types.Scene.chutescope_reconstruction = bpy.props.PointerProperty(type=ChuteScopeReconstructionState)
 
 
 def unregister():
+    del bpy.types.Scene.chutescope_reconstruction
     del bpy.types.Scene.chutescope_calibration
     del bpy.types.Scene.chutescope
