@@ -197,6 +197,83 @@ def cmd_demo(args) -> int:
     return 0
 
 
+# ---- reconstruction --------------------------------------------------------------------
+def _depth_range(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(":")
+    try:
+        a, b = float(lo), float(hi) if hi not in ("", "inf") else float("inf")
+    except ValueError:
+        raise InputError(f"--depth-range {text!r} is not MIN:MAX in metres", fix="e.g. --depth-range 20:120") from None
+    if not sep or not 0 < a < b:
+        raise InputError(f"--depth-range {text!r} must be MIN:MAX with 0 < MIN < MAX", fix="e.g. --depth-range 20:120")
+    return a, min(b, 1e6)
+
+
+def cmd_reconstruct(args) -> int:
+    from ..core.frame_runner import ConsoleProgress
+    from ..core.reconstruct_job import ReconstructConfig, run_reconstruction
+
+    config = ReconstructConfig(pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
+                               pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
+                               max_triplets=args.max_triplets, flat_field=args.flat_field,
+                               masks=_pairs(args.mask, "--mask"), redo=args.redo)
+    if args.depth_range:
+        config.options.match.depth_range_m = _depth_range(args.depth_range)
+    config.options.clean.max_reproj_px = args.max_reproj_px
+    if args.max_features is not None:
+        config.options.sift.max_features = args.max_features
+    with ConsoleProgress("reconstruct") as progress:
+        result = run_reconstruction(args.take, frames=args.frames, workers=args.workers, scheduler=args.scheduler,
+                                    config=config, progress=progress)
+    pose = result["pose_correction"]
+    if pose.get("status") in ("computed", "reused"):
+        print(f"pose correction ({pose['status']}): {pose['n_triplets_used']} triplets from {pose['n_frames']} frame "
+              f"sets, RMS {pose['rms_before_px']:.3f} -> {pose['rms_after_px']:.3f} px")
+        for c in pose["corrections"][1:]:
+            print(f"  {c['name']}: pitch {c['pitch_deg']:+.4f} yaw {c['yaw_deg']:+.4f} roll {c['roll_deg']:+.4f} deg")
+        for note in pose.get("notes", []):
+            print(f"  note: {note}")
+    else:
+        print(f"pose correction {pose.get('status')}: {pose.get('reason', '')}".rstrip(": "))
+    print(f"frame sets: {result['frames_done']} reconstructed, {result['frames_skipped']} already finished, "
+          f"{len(result['frames_failed'])} failed, in {result['seconds']:.1f} s -> {result['clouds_dir']}")
+    for k, reason in result["frames_failed"][:20]:
+        print(f"  frame {k}: {reason}")
+    if len(result["frames_failed"]) > 20:
+        print(f"  ... {len(result['frames_failed']) - 20} more (see the .failed.json files)")
+    return 0 if not result["frames_failed"] or result["frames_done"] + result["frames_skipped"] else 1
+
+
+def cmd_export(args) -> int:
+    from ..core.ply_export import export_clouds
+    from ..core.reconstruct_job import clouds_dir
+    from ..core.take import load_take
+
+    take = load_take(args.take)
+    src = clouds_dir(take)
+    if not any(src.glob("frame_*.npz")):
+        raise InputError("the take has no reconstructed clouds", path=src, fix="run `bin/chutescope reconstruct TAKE` first")
+    frames = None
+    if args.frames:
+        from ..core.cloud_store import finished_frames
+        from ..core.reconstruct_job import parse_frames
+
+        wanted = set(parse_frames(args.frames, take.time_base.n_sets))
+        frames = [k for k in finished_frames(src) if k in wanted]
+    written = export_clouds(src, args.clouds, frames=frames, world_frame=f"camera 1 ({take.camera_names[0]}) of "
+                            f"{take.calibration.name}, metres")
+    print(f"wrote {len(written)} PLY files to {args.clouds}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    if not args.bench_args or args.bench_args[0] != "reconstruct":
+        raise InputError("name the benchmark: `bench reconstruct [OPTIONS]` (the only one so far)")
+    from ..core.bench.reconstruct_bench import main_bench
+
+    return main_bench(args.bench_args[1:])
+
+
 # ---- parser ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="chutescope", description="Photogrammetric analysis of parachute tests.")
@@ -297,6 +374,43 @@ def build_parser() -> argparse.ArgumentParser:
     blend.add_argument("-o", "--output", required=True, help="the .blend to write")
     blend.add_argument("--no-footage", action="store_true", help="cameras only, no background footage")
     blend.set_defaults(func=cmd_blend)
+
+    rec = sub.add_parser("reconstruct", help="point clouds of every synchronized frame set (pairwise and triplet)",
+                         description="Pose correction from feature triplets over the flight, then per frame set: SIFT "
+                                     "features, epipolar-guided pairwise matches, cycle-consistent triplets, "
+                                     "triangulation and cleaning. Results go to TAKE/analysis/clouds/, one file per "
+                                     "frame set; a second run skips finished frames, failed ones are retried.")
+    rec.add_argument("take", help="take folder or take.toml")
+    rec.add_argument("--frames", help="frame sets A:B[:STEP] (B exclusive) or one index (default all)")
+    rec.add_argument("--workers", type=int, help="worker processes (default: all cores; 1 = in this process)")
+    rec.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) to run the frames on a cluster")
+    rec.add_argument("--depth-range", help="MIN:MAX distance along camera axes where matches may lie, metres "
+                                           "(default 5:1000)")
+    rec.add_argument("--max-reproj-px", type=float, default=0.5, help="cleaning limit on reprojection error (default 0.5)")
+    rec.add_argument("--max-features", type=int, help="SIFT features per image (default: all found)")
+    rec.add_argument("--mask", action="append", metavar="NAME=IMAGE",
+                     help="region of interest of camera NAME (white = search for features); repeat per camera")
+    rec.add_argument("--flat-field", default="auto", choices=["auto", "on", "off"],
+                     help="divide frames by the gain maps of `flatfield` (default: when the take has them)")
+    rec.add_argument("--no-pose-correction", action="store_true", help="use the calibration's poses as they are")
+    rec.add_argument("--redo-pose", action="store_true", help="compute the pose correction again")
+    rec.add_argument("--pose-frames", type=int, default=40, help="frame sets sampled for pose correction (default 40)")
+    rec.add_argument("--pose-search-deg", type=float, default=1.0,
+                     help="pose drift the pose-correction matching allows, degrees (default 1)")
+    rec.add_argument("--max-triplets", type=int, default=100_000, help="triplets sampled for pose correction")
+    rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
+    rec.set_defaults(func=cmd_reconstruct)
+
+    exp = sub.add_parser("export", help="write reconstructed clouds as PLY files")
+    exp.add_argument("take", help="take folder or take.toml")
+    exp.add_argument("--clouds", required=True, metavar="DIR",
+                     help="output folder: frame_NNNNNN_pairwise.ply and frame_NNNNNN_triplet.ply per frame set")
+    exp.add_argument("--frames", help="only these frame sets (A:B[:STEP])")
+    exp.set_defaults(func=cmd_export)
+
+    bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help)")
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="reconstruct [OPTIONS]")
+    bench.set_defaults(func=cmd_bench)
 
     demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, build the scene")
     demo.add_argument("dir", nargs="?", default="demo", help="output folder (default ./demo)")

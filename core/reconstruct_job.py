@@ -243,6 +243,8 @@ def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, confi
 
     take = take if isinstance(take, Take) else load_take(take)
     config = config or ReconstructConfig()
+    for cache in (_take, _rig, _mask):   # inline runs (workers=1) must see files as they are now
+        cache.cache_clear()
     t_start = time.time()
     n_sets = take.time_base.n_sets
     sel = parse_frames(frames, n_sets) if frames is None or isinstance(frames, str) else \

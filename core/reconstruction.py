@@ -78,7 +78,10 @@ def _cloud(X: np.ndarray, uv: np.ndarray, xn_views: np.ndarray, inten: np.ndarra
     """Quality figures of triangulated points and the cleaning, counted by reason."""
     seen = np.all(np.isfinite(uv), axis=2)
     err = reprojection_px(X, uv, cams)
-    rms = np.sqrt(np.nanmean(err ** 2, axis=1)) if len(X) else np.zeros(0)
+    with np.errstate(invalid="ignore"):
+        n_err = np.isfinite(err).sum(axis=1)
+        rms = np.sqrt(np.nansum(err ** 2, axis=1) / np.maximum(n_err, 1)) if len(X) else np.zeros(0)
+        rms[n_err < seen.sum(axis=1)] = np.inf   # a view the point does not project into
     depth = depth_in_views(X, cams) if len(X) else np.zeros((0, len(cams)))
     angle = max_ray_angle_deg(X, seen, cams) if len(X) else np.zeros(0)
     lo, hi = clean.depth_range_m or depth_range

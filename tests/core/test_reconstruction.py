@@ -1,0 +1,248 @@
+"""Reconstruction: triangulation, tracks, pose correction, per-frame clouds against truth,
+the take-level job (resume, corrupt frames), PLY export and the command line."""
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from chutescope.core.camera import Rig
+from chutescope.core.cloud_accuracy import (depth_noise_bound, matching_noise_px, on_surface_mask, ray_depth_error,
+                                            surface_scene)
+from chutescope.core.cloud_store import finished_frames, frame_file, read_frame_clouds
+from chutescope.core.matching import PairMatches, normalized
+from chutescope.core.pose_correction import correct_poses, pitch_yaw_roll_deg
+from chutescope.core.reconstruction import reconstruct_frame_set
+from chutescope.core.rig_io import load_rig
+from chutescope.core.rotation import rot_x, rot_y, rot_z
+from chutescope.core.synth.uplook import aspire_rig, make_uplook_take
+from chutescope.core.take import load_take
+from chutescope.core.tracks import build_tracks
+from chutescope.core.triangulation import reprojection_px, triangulate
+
+
+def _canopy_points(n, seed=0):
+    """Points on a 14 m disk 44-50 m up the rig's axis (camera 1's frame)."""
+    rng = np.random.default_rng(seed)
+    rig = aspire_rig(1280, 800)
+    centre = np.mean([c.center for c in rig], axis=0)
+    axis = np.mean([c.optical_axis for c in rig], axis=0)
+    axis /= np.linalg.norm(axis)
+    u = np.cross(axis, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    r = 7 * np.sqrt(rng.uniform(0, 1, n))
+    a = rng.uniform(0, 2 * np.pi, n)
+    h = rng.uniform(44, 50, n)
+    return rig, centre + h[:, None] * axis + (r * np.cos(a))[:, None] * u + (r * np.sin(a))[:, None] * v
+
+
+def test_triangulation_recovers_exact_points_with_distortion():
+    rig, X = _canopy_points(500)
+    uv = np.stack([c.project(X) for c in rig], axis=1)
+    xn = np.stack([normalized(c, uv[:, i]) for i, c in enumerate(rig)], axis=1)
+    Xt = triangulate(xn, list(rig))
+    assert np.abs(Xt - X).max() < 1e-6
+    assert np.nanmax(reprojection_px(Xt, uv, list(rig))) < 1e-6
+    # two of three views, per point
+    xn2 = xn.copy()
+    xn2[::2, 2] = np.nan
+    assert np.abs(triangulate(xn2, list(rig)) - X).max() < 1e-6
+
+
+def _pm(i, j, a, b):
+    a, b = np.array(a), np.array(b)
+    return PairMatches(i, j, a, b, np.zeros(len(a)), np.zeros(len(a)))
+
+
+def test_tracks_keep_only_closed_consistent_cycles():
+    # feature 0: closed cycle 1->2->3->1; feature 1: chain without 3-1 link; feature 2: the
+    # cycle leads back to another feature of camera 1 (inconsistent)
+    pairs = [_pm(0, 1, [0, 1, 2], [0, 1, 2]), _pm(1, 2, [0, 1, 2], [0, 1, 2]), _pm(0, 2, [0, 3], [0, 2])]
+    tracks = build_tracks(pairs, [4, 3, 3])
+    assert tracks.features.tolist() == [[0, 0, 0]]
+    assert tracks.rejected == {"inconsistent": 1, "no_cycle": 1}
+    # four cameras: a view hanging on one match is pruned, the cycle of the other three kept
+    pairs4 = [_pm(0, 1, [0], [0]), _pm(1, 2, [0], [0]), _pm(0, 2, [0], [0]), _pm(2, 3, [0], [0])]
+    assert build_tracks(pairs4, [1, 1, 1, 1]).features.tolist() == [[0, 0, 0, -1]]
+
+
+def _drifted(rig, deg):
+    cams = [rig[0]]
+    for cam, (p, y, r) in zip(list(rig)[1:], deg):
+        R = rot_x(math.radians(p)) @ rot_y(math.radians(y)) @ rot_z(math.radians(r)) @ cam.R
+        cams.append(cam.copy(R=R, t=-R @ cam.center))
+    return Rig(cams)
+
+
+def test_pose_correction_recovers_drift_and_reports_the_weak_combination():
+    rig, X = _canopy_points(4000, seed=3)
+    rng = np.random.default_rng(4)
+    drift = [(0.12, -0.22, -0.28), (-0.20, -0.14, 0.21)]
+    believed = _drifted(rig, drift)
+    noise = 0.2
+    xn = np.stack([normalized(c, c.project(X) + rng.normal(0, noise, (len(X), 2))) for c in rig], axis=1)
+    free = correct_poses(xn, believed, hold_weak_ratio=None)
+    held = correct_poses(xn, believed)
+    err_free = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(free.rig)[1:], list(rig)[1:])]).ravel()
+    err_held = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(held.rig)[1:], list(rig)[1:])]).ravel()
+    weak = np.array(list(held.weakest["direction"].values()))
+    sd = held.weakest["std_deg"]
+    print(f"\nfree fit error per axis {np.round(err_free, 4)} deg, weak 1-sigma {sd:.4f} deg; held error "
+          f"{np.round(err_held, 4)}; RMS {held.rms_before_px:.2f} -> {held.rms_after_px:.3f} px")
+    # unbiased data: the free fit lands within 3 sigma of the weak combination and tight elsewhere
+    assert abs(err_free @ weak) < 3 * sd
+    assert np.abs(err_free - (err_free @ weak) * weak).max() < 0.005
+    # held: everything but the weak combination is corrected; that one keeps the calibration's error
+    assert held.weakest["held_at_calibration"]
+    assert np.abs(err_held - (err_held @ weak) * weak).max() < 0.005
+    truth_along = -np.array(drift).ravel() @ weak   # the part of the drift along the weak combination
+    assert abs(err_held @ weak + truth_along) < 0.01
+    assert held.rms_after_px < 1.2 * noise * math.sqrt(2)
+
+
+@pytest.fixture(scope="module")
+def small_take(tmp_path_factory):
+    path = make_uplook_take(tmp_path_factory.mktemp("rec") / "take", width=640, height=400, n_frames=8,
+                            drops_per_camera=1, flat_cards=1)
+    return path.parent
+
+
+def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
+    take = load_take(small_take)
+    true = load_rig(small_take / "truth" / "cameras_true.toml", format="anipose")
+    true = Rig([true[n] for n in take.camera_names])
+    full = {n: take.sources[n].full_scale for n in take.camera_names}
+    tb = take.time_base
+    errors, sigmas, coverage, matches, share = [], [], [], [], []
+    pooled_sq, pooled_views = [], []
+    for k in range(tb.n_sets):
+        fs = tb.frame_set(k)
+        if not fs.complete:
+            continue
+        slot = int(round(fs.time_s * tb.fps))
+        result = reconstruct_frame_set({n: take.read_frame(n, i) for n, i in fs.frames.items()}, full, true)
+        scene = surface_scene(small_take / "truth" / "canopy" / f"{slot:06d}.ply")
+        tri = result.clouds["triplet"]
+        on = on_surface_mask(tri.xyz, true, scene)
+        errors.append(np.abs(ray_depth_error(tri.xyz[on], true, scene)))
+        pooled_sq.append(3 * tri.reproj_px.astype(float) ** 2)
+        pooled_views.append(tri.n_views.astype(int))
+        sigmas.append((tri.xyz[on], np.ones((on.sum(), 3), bool)))
+        matches.append(sum(result.meta["n_matches"].values()) / 3)
+        share.append(result.meta["share_of_pairwise_in_triplets"])
+        coverage.append(_coverage(result.clouds["pairwise"].xyz, true[0], scene))
+    sigma_px = matching_noise_px(np.concatenate(pooled_sq), np.concatenate(pooled_views))
+    X = np.concatenate([s[0] for s in sigmas])
+    bound, _ = depth_noise_bound(X, np.ones((len(X), 3), bool), true, sigma_px)
+    err = np.concatenate(errors)
+    median, p95 = float(np.median(err)), float(np.percentile(err, 95))
+    print(f"\n640x400, {len(errors)} frame sets: matching noise {sigma_px:.3f} px, depth bound (median) {bound:.3f} m; "
+          f"triplet error along rays median {median:.3f} m ({median / bound:.2f}x), p95 {p95:.3f} m "
+          f"({p95 / bound:.2f}x); pairwise coverage {np.min(coverage):.0%}..{np.max(coverage):.0%}; "
+          f"matches per pair {np.mean(matches):.0f}; share of pairwise in triplets {np.mean(share):.0%}")
+    assert len(errors) >= 3 and len(err) > 150
+    assert median <= 1.5 * bound
+    assert p95 <= 4 * bound
+    assert min(coverage) >= 0.8
+
+
+def _coverage(X, cam, scene, cell_px=16):
+    """Share of the canopy's cells in camera 1 (cells at least half canopy, as ray casting
+    the true mesh shows) that hold a pairwise point."""
+    import open3d as o3d
+
+    h, w = cam.height, cam.width
+    ys, xs = np.mgrid[cell_px // 4:h:cell_px // 2, cell_px // 4:w:cell_px // 2]
+    uv = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    d = cam.unproject(uv)
+    o = np.broadcast_to(cam.center, d.shape)
+    hit = np.isfinite(scene.cast_rays(o3d.core.Tensor(np.hstack([o, d]).astype(np.float32)))["t_hit"].numpy())
+    cell = (uv // cell_px).astype(int)
+    n_cx = w // cell_px + 1
+    cid = cell[:, 1] * n_cx + cell[:, 0]
+    frac = np.bincount(cid, weights=hit, minlength=(h // cell_px + 1) * n_cx) / np.maximum(
+        np.bincount(cid, minlength=(h // cell_px + 1) * n_cx), 1)
+    canopy = frac >= 0.5
+    p = cam.project(X)
+    ok = np.all(np.isfinite(p), 1) & (p[:, 0] >= 0) & (p[:, 1] >= 0) & (p[:, 0] < w) & (p[:, 1] < h)
+    pc = (p[ok] // cell_px).astype(int)
+    occupied = np.zeros_like(canopy)
+    occupied[pc[:, 1] * n_cx + pc[:, 0]] = True
+    return float((occupied & canopy).sum() / max(canopy.sum(), 1))
+
+
+def _arrays(root, k):
+    fc = read_frame_clouds(frame_file(root / "analysis" / "clouds", k))
+    return {f"{kind}.{a}": getattr(c, a) for kind, c in fc.clouds.items() for a in ("xyz", "reproj_px", "n_views")}
+
+
+def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
+    from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
+
+    take_dir = tmp_path / "take"
+    shutil.copytree(small_take, take_dir, symlinks=True)
+    config = ReconstructConfig(pose_frames=6)
+    first = run_reconstruction(take_dir, frames="0:4", workers=1, config=config)
+    assert first["frames_done"] + len(first["frames_failed"]) == 4
+    assert first["pose_correction"]["status"] == "computed"
+    done_before = finished_frames(take_dir / "analysis" / "clouds")
+    second = run_reconstruction(take_dir, workers=2, config=config)
+    assert second["pose_correction"]["status"] == "reused"
+    assert second["frames_skipped"] == len(done_before)
+    # the same frames computed in one go give identical files
+    fresh = tmp_path / "fresh"
+    shutil.copytree(small_take, fresh, symlinks=True)
+    (fresh / "analysis").mkdir(exist_ok=True)
+    shutil.copytree(take_dir / "analysis" / "pose_correction", fresh / "analysis" / "pose_correction")
+    run_reconstruction(fresh, workers=1, config=config)
+    for k in finished_frames(take_dir / "analysis" / "clouds"):
+        a, b = _arrays(take_dir, k), _arrays(fresh, k)
+        assert all(np.array_equal(a[key], b[key]) for key in a), k
+    # a corrupt frame in one camera: that frame set is rebuilt from the other two and says why
+    take = load_take(take_dir)
+    # (not recorded frame 0: a source is opened by reading its first frame)
+    k = next(k for k in range(take.time_base.n_sets) if take.time_base.frame_set(k).complete
+             and take.time_base.frame_set(k).frames["cam2"] > 0 and take.time_base.frame_set(k).frames["cam3"] > 0)
+    index = take.time_base.frame_set(k).frames["cam2"]
+    victim = sorted((take_dir / "footage" / "cam2").iterdir())[index]
+    victim.unlink()
+    victim.write_bytes(b"not a png")
+    third = run_reconstruction(take_dir, frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
+    meta = read_frame_clouds(frame_file(take_dir / "analysis" / "clouds", k)).meta
+    assert third["frames_done"] == 1 and "cam2" in meta["cameras_not_used"]
+    assert "unreadable" in meta["cameras_not_used"]["cam2"]
+    assert meta["cameras_used"] == ["cam1", "cam3"]
+    # a frame set with one usable camera is a recorded gap, not a crash
+    for name in ("cam3",):
+        idx = take.time_base.frame_set(k).frames[name]
+        f = sorted((take_dir / "footage" / name).iterdir())[idx]
+        f.unlink()
+        f.write_bytes(b"")
+    fourth = run_reconstruction(take_dir, frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
+    assert [f[0] for f in fourth["frames_failed"]] == [k]
+    failed = json.loads((take_dir / "analysis" / "clouds" / f"frame_{k:06d}.failed.json").read_text())
+    assert "two or more are needed" in failed["reason"]
+
+
+def test_export_and_command_line(small_take, tmp_path, capsys):
+    from chutescope.cli.main import main
+    from chutescope.core.ply_export import read_cloud_ply
+
+    take_dir = tmp_path / "take"
+    shutil.copytree(small_take, take_dir, symlinks=True)
+    assert main(["reconstruct", str(take_dir), "--frames", "0:3", "--workers", "1", "--no-pose-correction"]) == 0
+    out = capsys.readouterr().out
+    assert "pose correction off" in out and "reconstructed" in out
+    assert main(["export", str(take_dir), "--clouds", str(tmp_path / "ply")]) == 0
+    done = finished_frames(take_dir / "analysis" / "clouds")
+    for k in done:
+        for kind in ("pairwise", "triplet"):
+            ply = read_cloud_ply(tmp_path / "ply" / f"frame_{k:06d}_{kind}.ply")
+            cloud = read_frame_clouds(frame_file(take_dir / "analysis" / "clouds", k)).clouds[kind]
+            assert np.array_equal(np.column_stack([ply["x"], ply["y"], ply["z"]]), cloud.xyz)
+            assert np.array_equal(ply["reproj_px"], cloud.reproj_px) and np.array_equal(ply["n_views"], cloud.n_views)
+    assert main(["reconstruct", str(take_dir), "--frames", "5:2"]) == 2
+    assert "selects no frame sets" in capsys.readouterr().err
