@@ -54,6 +54,7 @@ HFOV_DEG = 47.8
 VFOV_DEG = 31.5
 CONVERGENCE_M = 45.0
 SUPERSAMPLE = 2
+CHUNK_RAYS = 1 << 22      # rays per block of _CameraView's precomputation (memory bound)
 
 # sensor (12-bit, IDT OS-10 class)
 FULL_SCALE = 4095
@@ -270,24 +271,36 @@ class _CameraView:
         W, H = cam.width, cam.height
         u = (np.arange(W * s) + 0.5) / s - 0.5
         v = (np.arange(H * s) + 0.5) / s - 0.5
-        uu, vv = np.meshgrid(u, v)
-        d = cam.unproject(np.stack([uu, vv], -1))
-        if not np.all(np.isfinite(d)):
-            raise InputError("the synthetic lens distortion does not invert over the whole image",
-                             camera=cam.name, fix="this is a bug in the synthetic rig")
-        # (H*W, s*s, 3): the subsamples of each pixel together
-        d = d.reshape(H, s, W, s, 3).transpose(0, 2, 1, 3, 4).reshape(H * W, s * s, 3)
         c = cam.center
-        self.rays = np.concatenate([np.broadcast_to(c, d.shape), d], -1).astype(np.float32)
-        self.sky_sub = (SKY_LEVEL + SKY_GRADIENT * (d @ sky_dir)).astype(np.float32)
-        self.sky = self.sky_sub.mean(axis=1, dtype=np.float64)
-        pd = d.mean(axis=1)
-        self.pixel_dirs = pd / np.linalg.norm(pd, axis=-1, keepdims=True)
-        self.f = math.sqrt(cam.fx * cam.fy)
         rt = o3d.t.geometry.RaycastingScene()
         rt.add_triangles(o3d.core.Tensor(hardware[0]), o3d.core.Tensor(hardware[1]))
-        hit = np.isfinite(rt.cast_rays(o3d.core.Tensor(self.rays.reshape(-1, 6)))["t_hit"].numpy())
-        hit = hit.reshape(H, W, s * s).any(axis=2).astype(np.uint8)
+        self.rays = np.empty((H * W, s * s, 6), np.float32)
+        self.sky_sub = np.empty((H * W, s * s), np.float32)
+        self.pixel_dirs = np.empty((H * W, 3))
+        hit = np.empty((H, W), np.uint8)
+        # blocks of image rows: the Newton undistortion of a whole supersampled 4K image
+        # needs ~12 GB of temporaries per camera; every value is computed per ray, so the
+        # blocks give the same numbers (images up to CHUNK_RAYS rays are one block)
+        rows = max(1, CHUNK_RAYS // (W * s * s))
+        for r0 in range(0, H, rows):
+            r1 = min(H, r0 + rows)
+            uu, vv = np.meshgrid(u, v[r0 * s:r1 * s])
+            d = cam.unproject(np.stack([uu, vv], -1))
+            if not np.all(np.isfinite(d)):
+                raise InputError("the synthetic lens distortion does not invert over the whole image",
+                                 camera=cam.name, fix="this is a bug in the synthetic rig")
+            # (rows*W, s*s, 3): the subsamples of each pixel together
+            n = (r1 - r0) * W
+            d = d.reshape(r1 - r0, s, W, s, 3).transpose(0, 2, 1, 3, 4).reshape(n, s * s, 3)
+            block = slice(r0 * W, r1 * W)
+            self.rays[block] = np.concatenate([np.broadcast_to(c, d.shape), d], -1).astype(np.float32)
+            self.sky_sub[block] = (SKY_LEVEL + SKY_GRADIENT * (d @ sky_dir)).astype(np.float32)
+            pd = d.mean(axis=1)
+            self.pixel_dirs[block] = pd / np.linalg.norm(pd, axis=-1, keepdims=True)
+            h = np.isfinite(rt.cast_rays(o3d.core.Tensor(self.rays[block].reshape(-1, 6)))["t_hit"].numpy())
+            hit[r0:r1] = h.reshape(r1 - r0, W, s * s).any(axis=2)
+        self.sky = self.sky_sub.mean(axis=1, dtype=np.float64)
+        self.f = math.sqrt(cam.fx * cam.fy)
         self.hardware_mask = cv2.dilate(hit, np.ones((5, 5), np.uint8)).astype(bool)
 
     def pixels_to_cast(self, points: np.ndarray) -> np.ndarray:
