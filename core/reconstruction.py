@@ -73,7 +73,7 @@ def match_all_pairs(ff: FrameFeatures, rig: Rig, options: MatchOptions, gate_px:
                        options, gate_px) for i, j in combinations(views, 2)]
 
 
-def _cloud(X: np.ndarray, uv: np.ndarray, xn_views: np.ndarray, inten: np.ndarray, cams, camera_bits: np.ndarray,
+def _cloud(X: np.ndarray, uv: np.ndarray, inten: np.ndarray, cams, camera_bits: np.ndarray,
            clean: CleanOptions, depth_range) -> tuple[Cloud, dict]:
     """Quality figures of triangulated points and the cleaning, counted by reason."""
     seen = np.all(np.isfinite(uv), axis=2)
@@ -170,8 +170,8 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
 
     t0 = time.perf_counter()
     cams = list(sub)
-    pw, pw_stats = _cloud(X_p, uv_p, xn_p, inten_p, cams, bits_p, opt.clean, opt.match.depth_range_m)
-    tr, tr_stats = _cloud(X_t, uv_t, xn_t, inten_t, cams, bits_t, opt.clean, opt.match.depth_range_m)
+    pw, pw_stats = _cloud(X_p, uv_p, inten_p, cams, bits_p, opt.clean, opt.match.depth_range_m)
+    tr, tr_stats = _cloud(X_t, uv_t, inten_t, cams, bits_t, opt.clean, opt.match.depth_range_m)
     timing["cleaning_s"] = time.perf_counter() - t0
     n_matches = {f"{sub[p.i].name}-{sub[p.j].name}": len(p) for p in pairs}
     in_tracks = 0
