@@ -377,8 +377,8 @@ def _line_transmission(view: _CameraView, segments: np.ndarray, diameter: float,
 
 
 def _render(view: _CameraView, scene_rt, scene: _Scene, ids: dict, tex: dgb.FabricTexture,
-            light: np.ndarray, shape: dgb.InflatedShape) -> np.ndarray:
-    """Radiance image (H, W) in [0, 1] of one camera."""
+            light: np.ndarray, shape: dgb.InflatedShape, lines: bool = True) -> np.ndarray:
+    """Radiance image (H, W) in [0, 1] of one camera (without the thin lines if not `lines`)."""
     import open3d as o3d
 
     cam, ss = view.cam, view.s * view.s
@@ -408,6 +408,8 @@ def _render(view: _CameraView, scene_rt, scene: _Scene, ids: dict, tex: dgb.Fabr
     img[P] = rad.reshape(-1, ss).mean(axis=1, dtype=np.float64)
     depth = np.full((H * W, ss), np.inf)
     depth[P] = np.where(np.isfinite(t_hit), t_hit, np.inf).reshape(-1, ss)
+    if not lines:
+        return img.reshape(H, W)
     T = _line_transmission(view, scene.lines, shape.line_diameter, depth)
     return (T * img + (1 - T) * LINE_RADIANCE).reshape(H, W)
 
@@ -578,7 +580,8 @@ def _check_args(width, height, n_frames, fps, seed, drops_per_camera):
 
 def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: int = 40,
                      fps: float = 250.0, seed: int = 0, drops_per_camera: int = 2,
-                     noise: bool = True, calibration_placements: int = 0, flat_cards: int = N_CARDS) -> Path:
+                     noise: bool = True, calibration_placements: int = 0, flat_cards: int = N_CARDS,
+                     suspension_lines: bool = True) -> Path:
     """Write a synthetic ASPIRE uplook take into out_dir (which must not exist or be empty)
     and return the path of its take.toml. The same arguments give the same bytes.
 
@@ -586,7 +589,9 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     through the true cameras with the take's gain patterns (calibration_footage.py), named in
     take.toml's [calibration_footage]. flat_cards: gray and white flat-field cards per camera
     (each kind); the first N_CARDS are the same images whatever the number, and more cards
-    average the flat-field estimate's noise down as 1/sqrt(n) (core/flat_field.py)."""
+    average the flat-field estimate's noise down as 1/sqrt(n) (core/flat_field.py).
+    suspension_lines=False leaves out the thin lines (suspension lines and gap radials), which
+    cross the vent hole in nearly every view: a take to measure trackers on an unoccluded vent."""
     _check_args(width, height, n_frames, fps, seed, drops_per_camera)
     for label, v, lo in (("calibration_placements", calibration_placements, 0), ("flat_cards", flat_cards, 1)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
@@ -599,12 +604,12 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     write_folder(out, lambda tmp: _write_take(
         tmp, width=width, height=height, n_frames=n_frames, fps=fps, seed=seed, drops=drops,
         drops_per_camera=drops_per_camera, noise=bool(noise), calibration_placements=int(calibration_placements),
-        flat_cards=int(flat_cards)))
+        flat_cards=int(flat_cards), suspension_lines=bool(suspension_lines)))
     return out / TAKE_FILE
 
 
 def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_per_camera, noise,
-                calibration_placements: int = 0, flat_cards: int = N_CARDS) -> None:
+                calibration_placements: int = 0, flat_cards: int = N_CARDS, suspension_lines: bool = True) -> None:
     import open3d as o3d
 
     from ..rig_io import save_rig
@@ -677,7 +682,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
 
             def shoot(i, k=k, sc=sc, rt=rt, ids=ids):
                 view = views[i]
-                radiance = _render(view, rt, sc, ids, tex, light, shape)
+                radiance = _render(view, rt, sc, ids, tex, light, shape, lines=suspension_lines)
                 img = _expose(radiance, gains[i], _rng(seed, 8, i, k) if noise else None)
                 _write_png(root / "footage" / view.cam.name / f"{frame_of[view.cam.name][k]:06d}.png", img)
 
@@ -728,6 +733,8 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     extra_parameters, extra_files = {}, {}
     if flat_cards != N_CARDS:
         extra_parameters["flat_cards"] = flat_cards
+    if not suspension_lines:
+        extra_parameters["suspension_lines"] = False
     if calibration_placements > 0:
         extra_parameters["calibration_placements"] = calibration_placements
         extra_files["calibration_footage"] = {
