@@ -151,7 +151,8 @@ def cmd_synth_uplook(args) -> int:
 
     path = make_uplook_take(args.dir, width=args.width, height=args.height, n_frames=args.frames, fps=args.fps,
                             seed=args.seed, drops_per_camera=args.drops, noise=not args.no_noise,
-                            calibration_placements=args.calibration_placements, flat_cards=args.flat_cards)
+                            calibration_placements=args.calibration_placements, flat_cards=args.flat_cards,
+                            suspension_lines=not args.no_lines)
     print(f"wrote {path}")
     return 0
 
@@ -266,12 +267,86 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _point(text: str, option: str, n: int) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n:
+        raise InputError(f"{option} {text!r} is not {n} numbers separated by commas", fix=f"e.g. {option} " +
+                         ",".join(["1.5"] * n))
+    return values
+
+
+def cmd_track(args) -> int:
+    from ..core.frame_runner import ConsoleProgress
+    from ..core.track_job import TrackConfig, run_tracking
+
+    hints = {name: _point(v, "--hint", 2) for name, v in _pairs(args.hint, "--hint").items()}
+    config = TrackConfig(vent_radius_px=args.vent_radius_px, vent_diameter_m=args.vent_diameter, range_m=args.range,
+                         hints=hints, min_score=args.min_score, max_reproj_px=args.max_reproj_px,
+                         flat_field=args.flat_field, rig=args.rig, pose="off" if args.no_pose_correction else "auto",
+                         smooth_window_s=args.smooth_window,
+                         pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None)
+    with ConsoleProgress(f"track {args.target}", unit="set") as progress:
+        s = run_tracking(args.take, target=args.target, start=args.start, config=config, progress=progress)
+    print(f"{args.target}: {s['frames_ok']} of {s['frame_sets']} frame sets triangulated "
+          f"({100 * s['frames_rejected_fraction']:.1f} % rejected), start {s['start_frame']}, "
+          f"median reprojection {s['median_reproj_px'] or float('nan'):.3f} px, {s['seconds']:.1f} s")
+    print(f"rig: {s['rig']}")
+    for name, counts in s["counts"]["cameras"].items():
+        radius = s["template_radius_px"].get(name)
+        print(f"  {name}: template radius {radius:.2f} px, median score {s['median_score'][name] or float('nan'):.3f}, "
+              f"views {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}" if radius else f"  {name}: {counts}")
+    for note in s["notes"]:
+        print(f"  note: {note}")
+    print(f"wrote {s['files']['track']} and {s['files']['track_2d']}")
+    truth = Path(args.take) / "truth" / "truth.toml" if Path(args.take).is_dir() else \
+        Path(args.take).parent / "truth" / "truth.toml"
+    if args.target == "vent" and truth.is_file() and "uplook" in truth.read_text():
+        from ..core.synth.vent_truth import vent_track_accuracy
+
+        a = vent_track_accuracy(truth.parent.parent)
+        print("against the synthetic truth:")
+        for name, e in a["views_2d"].items():
+            print(f"  2D {name}: RMS {e['rms_px'] or float('nan'):.3f} px over {e['n']} views")
+        for key, e in a["views_2d_by_lines_crossing"].items():
+            if e["n"]:
+                print(f"  2D with {key} lines crossing the hole: RMS {e['rms_px']:.3f} px ({e['n']} views)")
+        b = a["bound"]
+        for label, e in a["points_3d"].items():
+            if e["n"]:
+                print(f"  3D {label}: depth RMS {e['depth_rms_m']:.3f} m (mean {e['depth_mean_m']:+.3f}), "
+                      f"lateral RMS {e['lateral_rms_m']:.4f} m")
+        if b["depth_rms_m"] is not None:
+            print(f"  rig geometry at {b['sigma_px_per_axis']:.3f} px per axis allows: depth {b['depth_rms_m']:.3f} m, "
+                  f"lateral {b['lateral_rms_m']:.4f} m")
+    return 1 if s["status"] == "failed" else 0
+
+
 def cmd_bench(args) -> int:
-    if not args.bench_args or args.bench_args[0] != "reconstruct":
-        raise InputError("name the benchmark: `bench reconstruct [OPTIONS]` (the only one so far)")
+    names = ("reconstruct", "keys")
+    if not args.bench_args or args.bench_args[0] not in names:
+        raise InputError("name the benchmark: `bench reconstruct [OPTIONS]` or `bench keys`")
+    if args.bench_args[0] == "keys":
+        return _bench_keys(args.bench_args[1:])
     from ..core.bench.reconstruct_bench import main_bench
 
     return main_bench(args.bench_args[1:])
+
+
+def _bench_keys(argv: list[str]) -> int:
+    """Seconds to key an empty's track in Blender (location + 2 properties) per frame count."""
+    try:
+        from ..addon.bench_keys import bench_keying
+    except ImportError as e:
+        raise InputError(f"the bpy module is not available ({e})", fix="run tools/setup.sh (it installs bpy)") from None
+    counts = [int(a) for a in argv] or [1000, 5000, 50000]
+    print(f"{'frames':>8} {'seconds':>9} {'us/frame':>9}")
+    for n in counts:
+        r = bench_keying(n)
+        print(f"{n:>8} {r['seconds']:>9.4f} {1e6 * r['seconds'] / n:>9.2f}")
+    return 0
 
 
 # ---- parser ----------------------------------------------------------------------------
@@ -367,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--calibration-placements", type=int, default=0,
                     help="also render this many dot-board placements as calibration footage (default 0)")
     up.add_argument("--flat-cards", type=int, default=4, help="gray and white flat-field cards each (default 4)")
+    up.add_argument("--no-lines", action="store_true",
+                    help="leave out the suspension lines and gap radials (an unoccluded vent, for measuring trackers)")
     up.set_defaults(func=cmd_synth_uplook)
 
     blend = sub.add_parser("blend", help="build a .blend of a take (cameras, footage, time base) with the bpy module")
@@ -408,8 +485,33 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--frames", help="only these frame sets (A:B[:STEP])")
     exp.set_defaults(func=cmd_export)
 
-    bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help)")
-    bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="reconstruct [OPTIONS]")
+    trk = sub.add_parser("track", help="track the vent hole in every camera and triangulate it",
+                         description="Disk-template tracking of the vent in every camera (normalized correlation, "
+                                     "sub-pixel), forward and backward from a start frame set, robust multi-view "
+                                     "triangulation, and the distance-smoothed trajectory. Writes "
+                                     "TAKE/analysis/tracks/vent.csv, vent_2d.csv, vent_tilt.csv, vent_summary.json. "
+                                     "Uses the pose-corrected rig of `reconstruct` when there is one.")
+    trk.add_argument("take", help="take folder or take.toml")
+    trk.add_argument("--target", default="vent", choices=["vent"], help="what to track (default vent)")
+    trk.add_argument("--start", type=int, help="frame set to start from (default: the first where the vent is found)")
+    trk.add_argument("--vent-radius-px", type=float, help="template radius in pixels (default: found by search)")
+    trk.add_argument("--vent-diameter", type=float, help="vent diameter, metres (with --range: radius from the lenses)")
+    trk.add_argument("--range", type=float, help="distance to the vent, metres (with --vent-diameter)")
+    trk.add_argument("--hint", action="append", metavar="NAME=U,V",
+                     help="the vent's pixel position in camera NAME at the start frame set; repeat per camera")
+    trk.add_argument("--min-score", type=float, default=0.5, help="reject views correlating below this (default 0.5)")
+    trk.add_argument("--max-reproj-px", type=float, default=1.0,
+                     help="drop a view missing the triangulated point by more (default 1.0)")
+    trk.add_argument("--rig", help="calibration to triangulate with (default: pose-corrected rig, else the take's)")
+    trk.add_argument("--no-pose-correction", action="store_true", help="use the take's calibration as it is")
+    trk.add_argument("--flat-field", default="auto", choices=["auto", "on", "off"])
+    trk.add_argument("--smooth-window", type=float, help="distance smoothing over windows of this many seconds "
+                                                         "(default: one cubic over the whole track, as the paper)")
+    trk.add_argument("--pivot", metavar="X,Y,Z", help="tilt about this world point (default: the rig origin)")
+    trk.set_defaults(func=cmd_track)
+
+    bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help; bench keys)")
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="reconstruct|keys [OPTIONS]")
     bench.set_defaults(func=cmd_bench)
 
     demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, build the scene")
