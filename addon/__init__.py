@@ -2,11 +2,11 @@
 import bpy
 
 from . import properties
-from ..operators import calibrate_rig, import_take, look_through, reconstruct
-from ..panels import calibration_panel, reconstruction_panel, take_panel
+from ..operators import calibrate_rig, import_take, look_through, reconstruct, track
+from ..panels import calibration_panel, reconstruction_panel, take_panel, tracking_panel
 
-_MODULES = (properties, import_take, look_through, calibrate_rig, reconstruct, take_panel, calibration_panel,
-            reconstruction_panel)
+_MODULES = (properties, import_take, look_through, calibrate_rig, reconstruct, track, take_panel, calibration_panel,
+            reconstruction_panel, tracking_panel)
 
 
 def register():

@@ -72,16 +72,35 @@ class ChuteScopeReconstructionState(bpy.types.PropertyGroup):
         ("intensity", "Intensity", "Mean image brightness at the observations")])
 
 
-CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState, ChuteScopeReconstructionState)
+class ChuteScopeTrackingState(bpy.types.PropertyGroup):
+    status: bpy.props.StringProperty(name="Status", default="not run")
+    message: bpy.props.StringProperty(name="Message")
+    progress: bpy.props.StringProperty(name="Progress")
+    start_frame: bpy.props.IntProperty(name="Start Frame", default=-1, min=-1,
+                                       description="Frame set where the vent tracking starts "
+                                                   "(-1 = automatic: the tracker finds the vent itself)")
+    vent_radius_px: bpy.props.FloatProperty(name="Vent Radius", default=0.0, min=0.0, soft_max=200.0, precision=1,
+                                            description="Radius of the vent hole in the images, pixels "
+                                                        "(0 = automatic)")
+    max_reproj_px: bpy.props.FloatProperty(name="Max Reprojection", default=1.0, min=0.01, soft_max=10.0,
+                                           precision=2,
+                                           description="A view whose reprojection error exceeds this, pixels, "
+                                                       "is dropped while a majority of views remains")
+
+
+CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState, ChuteScopeReconstructionState,
+           ChuteScopeTrackingState)
 
 
 def register():
     bpy.types.Scene.chutescope = bpy.props.PointerProperty(type=ChuteScopeSceneState)
     bpy.types.Scene.chutescope_calibration = bpy.props.PointerProperty(type=ChuteScopeCalibrationState)
     bpy.types.Scene.chutescope_reconstruction = bpy.props.PointerProperty(type=ChuteScopeReconstructionState)
+    bpy.types.Scene.chutescope_tracking = bpy.props.PointerProperty(type=ChuteScopeTrackingState)
 
 
 def unregister():
+    del bpy.types.Scene.chutescope_tracking
     del bpy.types.Scene.chutescope_reconstruction
     del bpy.types.Scene.chutescope_calibration
     del bpy.types.Scene.chutescope

@@ -1,0 +1,261 @@
+"""Tracking: Track Vent (core.track_job, then the empties), Import Tracks (empties from the
+track files on disk), Push Vent to Clips (the automatic 2D vent track into the Movie Clip
+Editor for checking and correcting), Triangulate Clip Tracks (hand guidance)."""
+import bpy
+
+from ..addon.jobs import Cancelled, Job
+from ..addon.take_cache import scene_take
+from ..core.errors import ChuteScopeError, InputError
+from .reconstruct import _error_text, _Progress, take_unavailable
+
+VENT = "vent"
+
+
+def _fail(operator, state, msg: str, prefix: str = "") -> set:
+    state.status, state.message = "failed", msg
+    operator.report({"ERROR"}, prefix + msg)
+    return {"CANCELLED"}
+
+
+def _ok_frames(track) -> int:
+    return int(track.ok.sum())
+
+
+def import_tracks(operator, context, take) -> set:
+    """Empties from TAKE/analysis/tracks: vent.csv (raw and smooth) and every hand_*.csv."""
+    from ..addon.track_empties import build_track_empties, HAND_PREFIX, tracks_dir
+    from ..core.track_files import read_track_csv
+
+    state = context.scene.chutescope_tracking
+    folder = tracks_dir(take)
+    vent_file = folder / f"{VENT}.csv"
+    hand_files = sorted(folder.glob("hand_*.csv")) if folder.is_dir() else []
+    if not vent_file.is_file() and not hand_files:
+        return _fail(operator, state, str(InputError(
+            "no track files", path=vent_file, fix="press Track Vent (or run `chutescope track TAKE --target vent`)")))
+    done = []
+    try:
+        if vent_file.is_file():
+            track = read_track_csv(vent_file)
+            built = build_track_empties(context.scene, take, track, VENT)
+            done.append(f"vent {_ok_frames(track)}/{len(track.frame)} frames"
+                        + ("" if built["smooth"] is not None else " (no smoothed track)"))
+        else:
+            operator.report({"WARNING"}, f"file {vent_file}: no vent track yet")
+        for path in hand_files:
+            track = read_track_csv(path)
+            build_track_empties(context.scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
+            done.append(f"{path.stem[len('hand_'):]} {_ok_frames(track)}/{len(track.frame)}")
+    except ChuteScopeError as exc:
+        return _fail(operator, state, str(exc))
+    except Exception as exc:  # never a traceback pop-up: report and keep Blender running
+        return _fail(operator, state, _error_text(exc), "Import Tracks failed: ")
+    state.status, state.message = "done", "Imported " + "; ".join(done)
+    operator.report({"INFO"}, state.message)
+    return {"FINISHED"}
+
+
+def _track_job(take_file, start, config, tracker, progress=None):
+    from ..core.take import load_take
+    from ..core.track_job import TrackConfig, run_tracking
+
+    tracker.job_progress = progress
+    take = load_take(take_file)  # the worker's own: frame sources are not shared across threads
+    return run_tracking(take, target=VENT, start=start, config=TrackConfig.from_dict(config), progress=tracker)
+
+
+def clip_hints(scene, take, start):
+    """The user's click: markers of a clip track named "vent" at the start frame (the first
+    frame with one when the start is automatic) are the vent's positions there. Returns
+    (hints {camera: [u, v]}, start)."""
+    import numpy as np
+
+    from ..addon.clip_tracks import clip_track_observations
+
+    obs = clip_track_observations(scene, take.rig, take.time_base.n_sets).get(VENT)
+    if obs is None:
+        return {}, start
+    seen = np.all(np.isfinite(obs), axis=2)
+    if start is None:
+        frames = np.flatnonzero(seen.any(axis=1))
+        if not len(frames):
+            return {}, start
+        start = int(frames[0])
+    hints = {cam.name: obs[start, v].tolist() for v, cam in enumerate(take.rig) if seen[start, v]}
+    return hints, start
+
+
+def track_config(state) -> dict:
+    """The panel's options as TrackConfig fields (automatic ones left out)."""
+    config = {"max_reproj_px": float(state.max_reproj_px)}
+    if state.vent_radius_px > 0:
+        config["vent_radius_px"] = float(state.vent_radius_px)
+    return config
+
+
+class _TakeOperator:
+    @classmethod
+    def poll(cls, context):
+        reason = take_unavailable(context)
+        if reason:
+            cls.poll_message_set(reason)
+        return reason is None
+
+
+class CHUTESCOPE_OT_track_vent(_TakeOperator, bpy.types.Operator):
+    """Track the vent hole in every camera, triangulate it, and show it as animated empties"""
+
+    bl_idname = "chutescope.track_vent"
+    bl_label = "Track Vent"
+    bl_options = {"REGISTER"}
+
+    _job = None
+    _timer = None
+    _tracker = None
+
+    def execute(self, context):
+        state = context.scene.chutescope_tracking
+        try:
+            take = scene_take(context.scene)
+        except ChuteScopeError as exc:
+            return _fail(self, state, str(exc))
+        start = state.start_frame if state.start_frame >= 0 else None
+        config = track_config(state)
+        try:
+            config["hints"], start = clip_hints(context.scene, take, start)
+        except ChuteScopeError as exc:
+            return _fail(self, state, str(exc))
+        self._tracker = _Progress()
+        job = Job(_track_job, str(take.file), start, config, self._tracker)
+        state.status, state.message, state.progress = "running", "", ""
+        if bpy.app.background:
+            return self._finish(context, job.run_blocking())
+        self._job = job.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        state = context.scene.chutescope_tracking
+        if event.type == "ESC":
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        state.progress = self._tracker.text or f"{self._job.done_units} steps done"
+        context.workspace.status_text_set(f"ChuteScope: tracking the vent — {state.progress} (Esc to cancel)")
+        for area in context.screen.areas if context.screen else ():
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        if not self._job.finished:
+            return {"PASS_THROUGH"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.workspace.status_text_set(None)
+        return self._finish(context, self._job)
+
+    def _finish(self, context, job):
+        state = context.scene.chutescope_tracking
+        state.progress = ""
+        if isinstance(job.error, Cancelled):
+            state.status, state.message = "cancelled", "Cancelled"
+            self.report({"WARNING"}, state.message)
+            return {"CANCELLED"}
+        if isinstance(job.error, ImportError):
+            return _fail(self, state, f"vent tracking is not available: {job.error}")
+        if job.error is not None:
+            return _fail(self, state, _error_text(job.error), "Track Vent failed: ")
+        try:
+            take = scene_take(context.scene)
+        except ChuteScopeError as exc:
+            return _fail(self, state, str(exc))
+        return import_tracks(self, context, take)
+
+
+class CHUTESCOPE_OT_import_tracks(_TakeOperator, bpy.types.Operator):
+    """Show the tracks already on disk (analysis/tracks: vent.csv, hand_*.csv) as animated empties"""
+
+    bl_idname = "chutescope.import_tracks"
+    bl_label = "Import Tracks"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            take = scene_take(context.scene)
+        except ChuteScopeError as exc:
+            return _fail(self, context.scene.chutescope_tracking, str(exc))
+        return import_tracks(self, context, take)
+
+
+class CHUTESCOPE_OT_push_vent_to_clips(_TakeOperator, bpy.types.Operator):
+    """Put the automatic 2D vent track (analysis/tracks/vent_2d.csv) into each camera's movie clip as
+    the track "vent", to check and correct it in the Movie Clip Editor"""
+
+    bl_idname = "chutescope.push_vent_to_clips"
+    bl_label = "Push Vent to Clips"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..addon.clip_tracks import push_track_to_clips, take_clips
+        from ..addon.track_empties import tracks_dir
+        from ..core.track_files import read_track_2d_csv
+
+        state = context.scene.chutescope_tracking
+        try:
+            take = scene_take(context.scene)
+            tracks = read_track_2d_csv(tracks_dir(take) / f"{VENT}_2d.csv")
+            clips = take_clips(context.scene)
+            if not clips:
+                raise InputError("the take's cameras have no footage clips",
+                                 fix="import the take with Footage on")
+            written = push_track_to_clips(context.scene, VENT, tracks)
+        except ChuteScopeError as exc:
+            return _fail(self, state, str(exc))
+        except Exception as exc:  # never a traceback pop-up
+            return _fail(self, state, _error_text(exc), "Push Vent to Clips failed: ")
+        for camera in tracks:
+            if camera not in written:
+                self.report({"WARNING"}, f"camera {camera!r}: no clip or no vent position; nothing pushed")
+        counts = ", ".join(f"{cam} {sum(1 for m in tr.markers if not m.mute)}" for cam, tr in written.items())
+        state.status, state.message = "done", f"Pushed vent markers (enabled): {counts}"
+        self.report({"INFO"}, state.message)
+        return {"FINISHED"}
+
+
+class CHUTESCOPE_OT_triangulate_clip_tracks(_TakeOperator, bpy.types.Operator):
+    """Triangulate every movie-clip track whose name appears in two or more cameras into an
+    animated empty "track:<name>" (written to analysis/tracks/hand_<name>.csv)"""
+
+    bl_idname = "chutescope.triangulate_clip_tracks"
+    bl_label = "Triangulate Clip Tracks"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..addon.clip_tracks import clip_track_observations
+        from ..addon.track_empties import triangulate_clip_tracks
+
+        state = context.scene.chutescope_tracking
+        try:
+            take = scene_take(context.scene)
+            results = triangulate_clip_tracks(context.scene, take, max_reproj_px=state.max_reproj_px)
+            seen = clip_track_observations(context.scene, take.rig, take.time_base.n_sets)
+        except ChuteScopeError as exc:
+            return _fail(self, state, str(exc))
+        except Exception as exc:  # never a traceback pop-up
+            return _fail(self, state, _error_text(exc), "Triangulate Clip Tracks failed: ")
+        alone = sorted(set(seen) - set(results))
+        if alone:
+            self.report({"WARNING"}, f"tracks in one camera only, not triangulated: {', '.join(alone)}")
+        if not results:
+            return _fail(self, state, "no movie-clip track has the same name in two or more cameras "
+                                      "(name a track alike in each camera's clip)")
+        parts = []
+        for name, tri in results.items():
+            marked = [s for s in tri.status if s != "no views"]
+            parts.append(f"{name} {int(tri.ok.sum())}/{len(marked)} frames")
+        state.status, state.message = "done", "Triangulated " + "; ".join(parts)
+        self.report({"INFO"}, state.message)
+        return {"FINISHED"}
+
+
+CLASSES = (CHUTESCOPE_OT_track_vent, CHUTESCOPE_OT_import_tracks, CHUTESCOPE_OT_push_vent_to_clips,
+           CHUTESCOPE_OT_triangulate_clip_tracks)
