@@ -373,6 +373,11 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
         lines.append(f"{k},{tb.times_s[k]:.9f},{fmt(tilt[k])},{fmt(az[k])},{fmt(tilt_s[k])},{fmt(az_s[k])},"
                      f"{'ok' if ok[k] else 'no point'}")
     write_atomic(out / "vent_tilt.csv", "\n".join(lines) + "\n")
+    if not failed and ok.sum() < 0.5 * tb.n_sets:
+        notes = notes + [f"only {int(ok.sum())} of {tb.n_sets} frame sets gave a point: if the scores are low "
+                         f"(median {', '.join(f'{n} {np.nanmedian(score[:, c]):.2f}' for c, n in enumerate(names) if np.isfinite(score[:, c]).any())}), "
+                         "the template size may be wrong (--vent-radius-px, or --vent-diameter with --range), or "
+                         "the start frame set poorly chosen (--start, --hint)"]
     counts = tri.rejection_counts()
     n_tracked = int(sum(1 for s in tri.status))
     summary = {

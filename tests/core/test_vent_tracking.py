@@ -211,13 +211,13 @@ def test_vent_lost_for_many_frames_and_seen_by_one_camera(broken_take):
 def test_wrong_template_size_gives_statuses_not_positions(lined_take, tmp_path):
     dst = tmp_path / "take"
     shutil.copytree(lined_take, dst, ignore=shutil.ignore_patterns("analysis"))
-    s = run_tracking(dst, config=TrackConfig(rig=_true_rig(dst), vent_radius_px=40.0))
+    s = run_tracking(dst, config=TrackConfig(rig=_true_rig(dst), vent_radius_px=40.0))   # ~4x the vent
     tr = read_track_csv(dst / "analysis" / "tracks" / "vent.csv")
-    if s["status"] == "failed":
-        assert not tr.ok.any() and any("--vent-radius-px" in n for n in s["notes"])
-    else:   # whatever it locked on, it did not pass it off as accurate
-        assert np.all(np.isnan(tr.xyz[~tr.ok]))
-        assert s["median_score"] and min(v for v in s["median_score"].values() if v is not None) < 0.9
+    assert np.all(np.isnan(tr.xyz[~tr.ok]))                      # nothing invented
+    assert tr.ok.sum() < 0.5 * len(tr.frame)
+    assert any("--vent-radius-px" in n for n in s["notes"])      # the summary says what to check
+    views = read_track_2d_csv(dst / "analysis" / "tracks" / "vent_2d.csv")
+    assert sum(v.status.count("low score") for v in views.values()) > 20
 
 
 def test_vent_never_found_fails_cleanly(lined_take, tmp_path):
