@@ -379,13 +379,12 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
                          "the template size may be wrong (--vent-radius-px, or --vent-diameter with --range), or "
                          "the start frame set poorly chosen (--start, --hint)"]
     counts = tri.rejection_counts()
-    n_tracked = int(sum(1 for s in tri.status))
     summary = {
         "target": "vent", "status": "failed" if failed else "done", "take": str(take.root),
         "files": {"track": str(out / "vent.csv"), "track_2d": str(out / "vent_2d.csv"),
                   "tilt": str(out / "vent_tilt.csv")},
         "frame_sets": int(tb.n_sets), "start_frame": start_k, "frames_ok": int(ok.sum()),
-        "frames_rejected_fraction": float(1 - ok.sum() / max(n_tracked, 1)),
+        "frames_rejected_fraction": float(1 - ok.sum() / max(tb.n_sets, 1)),
         "views_rejected_fraction": _view_rejection(tri, reason),
         "counts": counts, "template_radius_px": {k: float(v) for k, v in radius_used.items()},
         "median_score": {n: float(np.nanmedian(score[:, c])) if np.isfinite(score[:, c]).any() else None

@@ -193,13 +193,6 @@ def acquire(image: np.ndarray, radii: list[float] | None = None, k: int = 5) -> 
     return [out[i] for i in np.argsort(-np.array(quality))] if out else []
 
 
-def best_radius(image: np.ndarray, centre, radius: float, spread: float = 0.15, steps: int = 7) -> Peak | None:
-    """Refine the template radius at a known vent position: the radius with the highest peak."""
-    cands = [locate(image, centre, r, half=3) for r in radius * np.linspace(1 - spread, 1 + spread, steps)]
-    cands = [c for c in cands if c is not None and not c.at_edge]
-    return max(cands, key=lambda c: c.score) if cands else None
-
-
 @dataclass
 class EdgeFit:
     uv: np.ndarray        # (2,) centre of the circle fitted to the vent's edge
