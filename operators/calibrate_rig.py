@@ -1,6 +1,7 @@
 """Calibrate Rig: fit the rig from the take's board footage and update the cameras in place."""
 import bpy
 
+from ..addon.job_operator import ModalJobOperator, error_text
 from ..addon.jobs import Cancelled, Job
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
@@ -30,15 +31,19 @@ def calibration_unavailable(context) -> str | None:
     return None
 
 
-class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
+class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
     """Calibrate every camera and the camera poses from the take's target-board footage"""
 
     bl_idname = "chutescope.calibrate_rig"
     bl_label = "Calibrate Rig"
     bl_options = {"REGISTER"}
+    job_label = "calibrating rig"
 
-    _job = None
-    _timer = None
+    def job_state(self, context):
+        return context.scene.chutescope_calibration
+
+    def progress_text(self) -> str:
+        return f"{self._job.done_units} detection chunks done"
 
     @classmethod
     def poll(cls, context):
@@ -52,29 +57,9 @@ class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
         state = context.scene.chutescope_calibration
         job = Job(_calibrate, take, state.model)
         state.status, state.message = "running", ""
-        if bpy.app.background:
-            return self._finish(context, job.run_blocking())
-        self._job = job.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_job(context, job)
 
-    def modal(self, context, event):
-        state = context.scene.chutescope_calibration
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        state.progress = f"{self._job.done_units} detection chunks done"
-        context.workspace.status_text_set(f"ChuteScope: calibrating rig — {state.progress} (Esc to cancel)")
-        if not self._job.finished:
-            return {"PASS_THROUGH"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.workspace.status_text_set(None)
-        return self._finish(context, self._job)
-
-    def _finish(self, context, job):
+    def finish_job(self, context, job):
         from ..addon.scene_builder import apply_camera, take_cameras
 
         state = context.scene.chutescope_calibration
@@ -83,8 +68,7 @@ class CHUTESCOPE_OT_calibrate_rig(bpy.types.Operator):
             self.report({"WARNING"}, state.message)
             return {"CANCELLED"}
         if job.error is not None:
-            msg = str(job.error) if isinstance(job.error, ChuteScopeError) else \
-                f"{type(job.error).__name__}: {job.error}"
+            msg = error_text(job.error)
             state.status, state.message = "failed", msg
             self.report({"ERROR"}, f"Calibrate Rig failed: {msg}")
             return {"CANCELLED"}

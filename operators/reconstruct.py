@@ -2,51 +2,15 @@
 clouds in the scene; Import Clouds: only the second half, for clouds already on disk."""
 import bpy
 
+from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text
 from ..addon.jobs import Cancelled, Job
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
 
 
-class _Progress:
-    """The job's progress callback, whatever it passes: each call is one unit of the Job (which
-    raises Cancelled there when the user pressed Esc); (done, total) or a message is kept for
-    the status line."""
-
-    def __init__(self):
-        self.job_progress = None  # the Job's own callback, set when the job starts
-        self.text = ""
-
-    def __call__(self, *args, **kwargs):
-        numbers = [a for a in args if isinstance(a, (int, float)) and not isinstance(a, bool)]
-        words = [a for a in args if isinstance(a, str)] + [str(v) for v in kwargs.values() if isinstance(v, str)]
-        if len(numbers) >= 2:
-            self.text = f"{int(numbers[0])}/{int(numbers[1])} frames"
-        elif isinstance(kwargs.get("done"), int) and isinstance(kwargs.get("total"), int):
-            self.text = f"{kwargs['done']}/{kwargs['total']} frames"
-        if words:
-            self.text = (self.text + " " if self.text else "") + words[0]
-        if self.job_progress is not None:
-            self.job_progress(1)
-
-
 def _reconstruct(run_reconstruction, take_root, frames, workers, tracker, progress=None):
     tracker.job_progress = progress
     return run_reconstruction(str(take_root), frames=frames, workers=workers, progress=tracker)
-
-
-def take_unavailable(context) -> str | None:
-    """Why no take-level operator can run now, or None."""
-    if not context.scene.chutescope.take_path:
-        return "Import a take first"
-    try:
-        scene_take(context.scene)
-    except ChuteScopeError as exc:
-        return str(exc)
-    return None
-
-
-def _error_text(exc: BaseException) -> str:
-    return str(exc) if isinstance(exc, ChuteScopeError) else f"{type(exc).__name__}: {exc}"
 
 
 def import_clouds(operator, context, take) -> set:
@@ -61,8 +25,8 @@ def import_clouds(operator, context, take) -> set:
         operator.report({"ERROR"}, str(exc))
         return {"CANCELLED"}
     except Exception as exc:  # never a traceback pop-up: report and keep Blender running
-        state.status, state.message = "failed", _error_text(exc)
-        operator.report({"ERROR"}, f"Import Clouds failed: {_error_text(exc)}")
+        state.status, state.message = "failed", error_text(exc)
+        operator.report({"ERROR"}, f"Import Clouds failed: {error_text(exc)}")
         return {"CANCELLED"}
     frame = context.scene.frame_current
     counts = ", ".join(f"{kind} {len(obj.data.vertices):,} points "
@@ -75,23 +39,17 @@ def import_clouds(operator, context, take) -> set:
     return {"FINISHED"}
 
 
-class CHUTESCOPE_OT_reconstruct(bpy.types.Operator):
+class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operator):
     """Reconstruct the take's per-frame point clouds (pairwise and triplet) and show them animated"""
 
     bl_idname = "chutescope.reconstruct"
     bl_label = "Reconstruct"
     bl_options = {"REGISTER"}
+    job_label = "reconstructing"
+    redraw_view3d = True
 
-    _job = None
-    _timer = None
-    _tracker = None
-
-    @classmethod
-    def poll(cls, context):
-        reason = take_unavailable(context)
-        if reason:
-            cls.poll_message_set(reason)
-        return reason is None
+    def job_state(self, context):
+        return context.scene.chutescope_reconstruction
 
     def execute(self, context):
         state = context.scene.chutescope_reconstruction
@@ -112,35 +70,12 @@ class CHUTESCOPE_OT_reconstruct(bpy.types.Operator):
                 self.report({"ERROR"}, f"frame range {state.frame_first}..{state.frame_last} is empty")
                 return {"CANCELLED"}
             frames = list(range(state.frame_first, state.frame_last + 1))
-        self._tracker = _Progress()
+        self._tracker = JobProgress()
         job = Job(_reconstruct, run_reconstruction, take.root, frames, state.workers or None, self._tracker)
         state.status, state.message, state.progress = "running", "", ""
-        if bpy.app.background:
-            return self._finish(context, job.run_blocking())
-        self._job = job.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_job(context, job)
 
-    def modal(self, context, event):
-        state = context.scene.chutescope_reconstruction
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        state.progress = self._tracker.text or f"{self._job.done_units} steps done"
-        context.workspace.status_text_set(f"ChuteScope: reconstructing — {state.progress} (Esc to cancel)")
-        for area in context.screen.areas if context.screen else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
-        if not self._job.finished:
-            return {"PASS_THROUGH"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.workspace.status_text_set(None)
-        return self._finish(context, self._job)
-
-    def _finish(self, context, job):
+    def finish_job(self, context, job):
         state = context.scene.chutescope_reconstruction
         state.progress = ""
         if isinstance(job.error, Cancelled):
@@ -149,7 +84,7 @@ class CHUTESCOPE_OT_reconstruct(bpy.types.Operator):
             self.report({"WARNING"}, state.message)
             return {"CANCELLED"}
         if job.error is not None:
-            msg = _error_text(job.error)
+            msg = error_text(job.error)
             state.status, state.message = "failed", msg
             self.report({"ERROR"}, f"Reconstruct failed: {msg}")
             return {"CANCELLED"}
@@ -167,19 +102,12 @@ class CHUTESCOPE_OT_reconstruct(bpy.types.Operator):
         return outcome
 
 
-class CHUTESCOPE_OT_import_clouds(bpy.types.Operator):
+class CHUTESCOPE_OT_import_clouds(TakeOperator, bpy.types.Operator):
     """Show the point clouds already reconstructed for the take (analysis/clouds), animated"""
 
     bl_idname = "chutescope.import_clouds"
     bl_label = "Import Clouds"
     bl_options = {"REGISTER"}  # no undo step: it would copy clouds of millions of points
-
-    @classmethod
-    def poll(cls, context):
-        reason = take_unavailable(context)
-        if reason:
-            cls.poll_message_set(reason)
-        return reason is None
 
     def execute(self, context):
         try:

@@ -3,10 +3,10 @@ track files on disk), Push Vent to Clips (the automatic 2D vent track into the M
 Editor for checking and correcting), Triangulate Clip Tracks (hand guidance)."""
 import bpy
 
+from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text
 from ..addon.jobs import Cancelled, Job
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError, InputError
-from .reconstruct import _error_text, _Progress, take_unavailable
 
 VENT = "vent"
 
@@ -49,7 +49,7 @@ def import_tracks(operator, context, take) -> set:
     except ChuteScopeError as exc:
         return _fail(operator, state, str(exc))
     except Exception as exc:  # never a traceback pop-up: report and keep Blender running
-        return _fail(operator, state, _error_text(exc), "Import Tracks failed: ")
+        return _fail(operator, state, error_text(exc), "Import Tracks failed: ")
     state.status, state.message = "done", "Imported " + "; ".join(done)
     operator.report({"INFO"}, state.message)
     return {"FINISHED"}
@@ -93,25 +93,17 @@ def track_config(state) -> dict:
     return config
 
 
-class _TakeOperator:
-    @classmethod
-    def poll(cls, context):
-        reason = take_unavailable(context)
-        if reason:
-            cls.poll_message_set(reason)
-        return reason is None
-
-
-class CHUTESCOPE_OT_track_vent(_TakeOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_track_vent(TakeOperator, ModalJobOperator, bpy.types.Operator):
     """Track the vent hole in every camera, triangulate it, and show it as animated empties"""
 
     bl_idname = "chutescope.track_vent"
     bl_label = "Track Vent"
     bl_options = {"REGISTER"}
+    job_label = "tracking the vent"
+    redraw_view3d = True
 
-    _job = None
-    _timer = None
-    _tracker = None
+    def job_state(self, context):
+        return context.scene.chutescope_tracking
 
     def execute(self, context):
         state = context.scene.chutescope_tracking
@@ -125,35 +117,12 @@ class CHUTESCOPE_OT_track_vent(_TakeOperator, bpy.types.Operator):
             config["hints"], start = clip_hints(context.scene, take, start)
         except ChuteScopeError as exc:
             return _fail(self, state, str(exc))
-        self._tracker = _Progress()
+        self._tracker = JobProgress()
         job = Job(_track_job, str(take.file), start, config, self._tracker)
         state.status, state.message, state.progress = "running", "", ""
-        if bpy.app.background:
-            return self._finish(context, job.run_blocking())
-        self._job = job.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_job(context, job)
 
-    def modal(self, context, event):
-        state = context.scene.chutescope_tracking
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        state.progress = self._tracker.text or f"{self._job.done_units} steps done"
-        context.workspace.status_text_set(f"ChuteScope: tracking the vent — {state.progress} (Esc to cancel)")
-        for area in context.screen.areas if context.screen else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
-        if not self._job.finished:
-            return {"PASS_THROUGH"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.workspace.status_text_set(None)
-        return self._finish(context, self._job)
-
-    def _finish(self, context, job):
+    def finish_job(self, context, job):
         state = context.scene.chutescope_tracking
         state.progress = ""
         if isinstance(job.error, Cancelled):
@@ -163,7 +132,7 @@ class CHUTESCOPE_OT_track_vent(_TakeOperator, bpy.types.Operator):
         if isinstance(job.error, ImportError):
             return _fail(self, state, f"vent tracking is not available: {job.error}")
         if job.error is not None:
-            return _fail(self, state, _error_text(job.error), "Track Vent failed: ")
+            return _fail(self, state, error_text(job.error), "Track Vent failed: ")
         try:
             take = scene_take(context.scene)
         except ChuteScopeError as exc:
@@ -171,7 +140,7 @@ class CHUTESCOPE_OT_track_vent(_TakeOperator, bpy.types.Operator):
         return import_tracks(self, context, take)
 
 
-class CHUTESCOPE_OT_import_tracks(_TakeOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_import_tracks(TakeOperator, bpy.types.Operator):
     """Show the tracks already on disk (analysis/tracks: vent.csv, hand_*.csv) as animated empties"""
 
     bl_idname = "chutescope.import_tracks"
@@ -186,7 +155,7 @@ class CHUTESCOPE_OT_import_tracks(_TakeOperator, bpy.types.Operator):
         return import_tracks(self, context, take)
 
 
-class CHUTESCOPE_OT_push_vent_to_clips(_TakeOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_push_vent_to_clips(TakeOperator, bpy.types.Operator):
     """Put the automatic 2D vent track (analysis/tracks/vent_2d.csv) into each camera's movie clip as
     the track "vent", to check and correct it in the Movie Clip Editor"""
 
@@ -211,7 +180,7 @@ class CHUTESCOPE_OT_push_vent_to_clips(_TakeOperator, bpy.types.Operator):
         except ChuteScopeError as exc:
             return _fail(self, state, str(exc))
         except Exception as exc:  # never a traceback pop-up
-            return _fail(self, state, _error_text(exc), "Push Vent to Clips failed: ")
+            return _fail(self, state, error_text(exc), "Push Vent to Clips failed: ")
         for camera in tracks:
             if camera not in written:
                 self.report({"WARNING"}, f"camera {camera!r}: no clip or no vent position; nothing pushed")
@@ -221,7 +190,7 @@ class CHUTESCOPE_OT_push_vent_to_clips(_TakeOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class CHUTESCOPE_OT_triangulate_clip_tracks(_TakeOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_triangulate_clip_tracks(TakeOperator, bpy.types.Operator):
     """Triangulate every movie-clip track whose name appears in two or more cameras into an
     animated empty "track:<name>" (written to analysis/tracks/hand_<name>.csv)"""
 
@@ -241,7 +210,7 @@ class CHUTESCOPE_OT_triangulate_clip_tracks(_TakeOperator, bpy.types.Operator):
         except ChuteScopeError as exc:
             return _fail(self, state, str(exc))
         except Exception as exc:  # never a traceback pop-up
-            return _fail(self, state, _error_text(exc), "Triangulate Clip Tracks failed: ")
+            return _fail(self, state, error_text(exc), "Triangulate Clip Tracks failed: ")
         alone = sorted(set(seen) - set(results))
         if alone:
             self.report({"WARNING"}, f"tracks in one camera only, not triangulated: {', '.join(alone)}")
