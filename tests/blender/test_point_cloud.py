@@ -223,22 +223,10 @@ def test_render_colours_points_by_the_chosen_attribute(clean_blend, tmp_path):
     np.testing.assert_allclose(right, purple, atol=0.06)
 
 
-def test_panel_draws(clean_blend, tmp_path):
+def test_panel_draws(clean_blend, tmp_path, checking_panel):
     from chutescope.panels.reconstruction_panel import CHUTESCOPE_PT_reconstruction
 
-    class Layout:  # records nothing: only that draw() reads real properties
-        def __getattr__(self, name):
-            return lambda *a, **k: Layout()
-
-        def __setattr__(self, name, value):
-            pass
-
-    def props_exist(layout_self, data, prop, **k):
-        assert prop in data.bl_rna.properties, prop
-        return Layout()
-
-    Layout.prop = props_exist
-    panel = types.SimpleNamespace(layout=Layout())
+    panel = checking_panel
     CHUTESCOPE_PT_reconstruction.draw(panel, bpy.context)
     _write_clouds(tmp_path)
     from chutescope.addon.point_cloud import import_take_clouds

@@ -448,22 +448,10 @@ def test_track_vent_reports_a_core_error_with_its_camera_and_frame(scene, monkey
     assert scene.chutescope_tracking.status == "failed"
 
 
-def test_panel_draws_with_and_without_tracks(scene, ring_take):
+def test_panel_draws_with_and_without_tracks(scene, ring_take, checking_panel):
     from chutescope.panels.tracking_panel import CHUTESCOPE_PT_tracking
 
-    class Layout:  # records nothing: only that draw() reads real properties
-        def __getattr__(self, name):
-            return lambda *a, **k: Layout()
-
-        def __setattr__(self, name, value):
-            pass
-
-    def props_exist(layout_self, data, prop, **k):
-        assert prop in data.bl_rna.properties, prop
-        return Layout()
-
-    Layout.prop = props_exist
-    panel = types.SimpleNamespace(layout=Layout())
+    panel = checking_panel
     CHUTESCOPE_PT_tracking.draw(panel, bpy.context)
     write_track_csv(ring_take.analysis_dir / "tracks" / "vent.csv", _vent_track(_points()))
     bpy.ops.chutescope.import_tracks()
