@@ -30,7 +30,7 @@ import numpy as np
 from .camera import Rig
 from .cloud_store import failed_frames, finished_frames, frame_file, read_frame_clouds, write_failure, \
     write_frame_clouds
-from .errors import ChuteScopeError, InputError
+from .errors import InputError
 from .reconstruction import ReconstructOptions, frame_triplets, reconstruct_frame_set
 from .take import Take, load_take, write_atomic
 
@@ -131,19 +131,8 @@ def _use_flat_field(take: Take, mode: str) -> bool:
 
 
 def _read_set(take: Take, k: int, flat_field: bool) -> tuple[dict, dict, dict]:
-    """Images of frame set k that could be read; per camera why one is missing."""
-    fs = take.time_base.frame_set(k)
-    images, missing = {}, {}
-    for name, index in fs.frames.items():
-        if index is None:
-            missing[name] = fs.status[name]
-            continue
-        try:
-            images[name] = take.read_frame(name, index, flat_field=flat_field)
-        except ChuteScopeError as e:
-            missing[name] = f"unreadable: {e}"
-        except Exception as e:  # a decoder failing on a corrupt frame: the others still count
-            missing[name] = f"unreadable: {type(e).__name__}: {e}"
+    """Images of frame set k that could be read, their full scales, per camera why one is missing."""
+    images, missing = take.read_frame_set(k, flat_field=flat_field)
     full = {n: take.sources[n].full_scale for n in images}
     return images, full, missing
 

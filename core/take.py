@@ -33,7 +33,7 @@ from functools import cached_property
 from pathlib import Path
 
 from .camera import Rig
-from .errors import InputError
+from .errors import ChuteScopeError, InputError
 from .frames import FrameSource, open_source
 from .timebase import TimeBase, build_time_base, read_timestamps
 
@@ -115,6 +115,32 @@ class Take:
         from .flat_field import corrected_frame
 
         return corrected_frame(self, name, index)
+
+    def read_frame_set(self, k: int, *, flat_field: bool = False, map=map) -> tuple[dict, dict]:
+        """The frames of frame set k that could be read (camera -> image) and, for each camera
+        without one, why: its time-base status (e.g. DROPPED) or "unreadable: ...". One corrupt
+        frame leaves its camera out of the set, not the set out of the run. `map` may be an
+        executor's, to decode the cameras in parallel."""
+        fs = self.time_base.frame_set(k)
+
+        def one(name):
+            index = fs.frames[name]
+            if index is None:
+                return name, None, fs.status[name]
+            try:
+                return name, self.read_frame(name, index, flat_field=flat_field), None
+            except ChuteScopeError as e:
+                return name, None, f"unreadable: {e}"
+            except Exception as e:  # a decoder failing on a corrupt frame: the others still count
+                return name, None, f"unreadable: {type(e).__name__}: {e}"
+
+        images, missing = {}, {}
+        for name, image, why in map(one, list(fs.frames)):
+            if image is None:
+                missing[name] = why
+            else:
+                images[name] = image
+        return images, missing
 
     def validate(self) -> None:
         """Open everything once and check that it agrees; raise InputError on the first problem."""

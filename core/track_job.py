@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Rig
-from .errors import ChuteScopeError, InputError
+from .errors import InputError
 from .take import Take, load_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
 from .track_triangulation import OK, triangulate_track
@@ -41,7 +41,6 @@ TARGETS = ("vent",)
 # per-view reasons written in vent_2d.csv
 LOW_SCORE = "low score"
 NOT_FOUND = "not found"
-UNREADABLE = "unreadable"
 NOT_TRACKED = "not tracked"
 
 
@@ -116,32 +115,16 @@ def _radii(take: Take, rig: Rig, config: TrackConfig) -> dict[str, float] | None
 
 
 class _Frames:
-    """Reads a frame set's images (threads: decoders release the GIL)."""
+    """Reads a frame set's images, the cameras decoded in parallel (decoders release the GIL),
+    as float32; a missing camera's reason in the words of the track files."""
 
     def __init__(self, take: Take, flat_field: bool, pool: ThreadPoolExecutor):
         self.take, self.flat_field, self.pool = take, flat_field, pool
 
     def read(self, k: int) -> tuple[dict, dict]:
-        fs = self.take.time_base.frame_set(k)
-
-        def one(name):
-            i = fs.frames[name]
-            if i is None:
-                return name, None, _status_text(fs.status[name])
-            try:
-                return name, np.asarray(self.take.read_frame(name, i, flat_field=self.flat_field), np.float32), None
-            except ChuteScopeError as e:
-                return name, None, f"{UNREADABLE}: {e}"
-            except Exception as e:  # a decoder failing on one corrupt frame: the others still count
-                return name, None, f"{UNREADABLE}: {type(e).__name__}: {e}"
-
-        images, missing = {}, {}
-        for name, img, why in self.pool.map(one, self.take.camera_names):
-            if img is None:
-                missing[name] = why
-            else:
-                images[name] = img
-        return images, missing
+        images, missing = self.take.read_frame_set(k, flat_field=self.flat_field, map=self.pool.map)
+        return ({n: np.asarray(img, np.float32) for n, img in images.items()},
+                {n: why if why.startswith("unreadable") else _status_text(why) for n, why in missing.items()})
 
 
 def _acquire(rig: Rig, images: dict, radii: dict | None, hints: dict, gate_px: float) -> dict:
