@@ -23,6 +23,7 @@ from .uplook import Motion, _Scene, vehicle_to_world
 @dataclass
 class VentViews:
     slots: np.ndarray            # (n,) slot index
+    xyz: np.ndarray              # (n, 3) true vent centre, world frame
     uv: dict                     # camera -> (n, 2) projection of the true vent centre (true camera)
     radius_px: dict              # camera -> (n,) radius of the projected vent rim
     lines_crossing: dict         # camera -> (n,) suspension lines whose image enters the hole
@@ -49,13 +50,13 @@ def vent_views(take_root: str | Path) -> VentViews:
     with open(root / "truth" / "vent.csv", newline="") as f:
         vent_rows = list(csv.DictReader(f))
     slots = np.array([int(r["frame"]) for r in vent_rows])
+    xyz = np.array([[float(r[a]) for a in "xyz"] for r in vent_rows]).reshape(-1, 3)
     uv = {c.name: np.zeros((len(slots), 2)) for c in rig}
     radius = {c.name: np.zeros(len(slots)) for c in rig}
     crossing = {c.name: np.zeros(len(slots), int) for c in rig}
     for j, k in enumerate(slots):
         sc = _Scene(dims, shape, motion, k / fps, R_wv, t_wv, confluence_v)
-        written = np.array([float(vent_rows[j][a]) for a in "xyz"])
-        if np.linalg.norm(written - sc.vent) > 1e-4:
+        if np.linalg.norm(xyz[j] - sc.vent) > 1e-4:
             raise ValueError(f"{root}: rebuilt scene of slot {k} does not match truth/vent.csv")
         rim = sc.vertices[sc.mesh.ring("vent")]
         lines = dgb.suspension_lines(sc.mesh)
@@ -66,7 +67,7 @@ def vent_views(take_root: str | Path) -> VentViews:
             a, b = cam.project(lines_w[:, 0]), cam.project(lines_w[:, 1])
             uv[cam.name][j], radius[cam.name][j] = c, r
             crossing[cam.name][j] = int((_segment_distance(c, a, b) < r + 1.0).sum())
-    return VentViews(slots, uv, radius, crossing)
+    return VentViews(slots, xyz, uv, radius, crossing)
 
 
 def _projection_jacobian(cam, X: np.ndarray, eps: float = 1e-4) -> np.ndarray:
@@ -99,8 +100,7 @@ def vent_track_accuracy(take_root: str | Path, tracks_dir: str | Path | None = N
     fps = float(truth["parameters"]["fps"])
     rig_true = load_rig(root / "truth" / "cameras_true.toml")
     slot_of = {int(s): j for j, s in enumerate(vv.slots)}
-    rows = {int(r["frame"]): np.array([float(r[a]) for a in "xyz"])
-            for r in csv.DictReader(open(root / "truth" / "vent.csv", newline=""))}
+    rows = {int(k): vv.xyz[j] for j, k in enumerate(vv.slots)}   # slot -> true vent centre
 
     def slot(t):
         return int(round(t * fps))
