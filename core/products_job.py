@@ -35,7 +35,6 @@ summary; no frame failing stops the others.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import time
@@ -47,6 +46,7 @@ import numpy as np
 from .camera import Rig
 from .cloud_store import FrameClouds, finished_frames, frame_file, read_frame_clouds
 from .errors import ChuteScopeError, InputError
+from .csv_table import write_csv as _write_csv
 from .take import Take, load_take, write_atomic
 
 AREA_COLUMNS = ["frame", "time_s", "area_m2", "area_hull_m2", "sigma_m2", "area_tight_m2", "sigma_mc_m2",
@@ -82,26 +82,6 @@ class ProductsConfig:
 
 def products_dir(take: Take) -> Path:
     return take.analysis_dir / "products"
-
-
-def _cell(value, digits: int = 6) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return ""
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        return f"{float(value):.{digits}f}"
-    return str(value)
-
-
-def _write_csv(path: Path, columns: list[str], rows: list[list]) -> Path:
-    text = io.StringIO()
-    writer = csv.writer(text, lineterminator="\n")   # quotes the cells that need it (statuses with commas)
-    writer.writerow(columns)
-    writer.writerows([_cell(v) for v in row] for row in rows)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, text.getvalue())
-    return path
 
 
 def _clouds_rig(take: Take, clouds: FrameClouds) -> Rig:
