@@ -16,6 +16,7 @@ Schema (format "chutescope-take/1"); paths are relative to the take folder unles
     offset_s = 0.0                    # optional constant time offset
     bit_depth = 12                    # optional: significant bits of the samples (12-bit data in 16-bit PNG)
     flat_field = { gray = [...], white = [...] }   # optional flat-field card images
+    gimbal = "footage/cam1_gimbal.csv"  # optional: azimuth/elevation per frame (core.gimbal)
     [ground_truth]                    # optional (synthetic takes)
     path = "truth/truth.toml"
     [calibration_footage]             # optional: target-board footage for rig calibration
@@ -23,6 +24,9 @@ Schema (format "chutescope-take/1"); paths are relative to the take folder unles
     path = "calibration"              # one sub-folder or video per camera, named after it
     sources = { cam1 = "..." }        # or per camera; either may be given
     timestamps = { cam1 = "..." }     # optional, to pair the cameras' frames by time
+    [payload_camera]                  # optional: a camera on the payload looking up at the canopy
+    camera = "up"
+    trailing_distance_m = 8.0         # camera to canopy along its axis (riser + suspension length)
 """
 from __future__ import annotations
 
@@ -49,6 +53,14 @@ class CameraEntry:
     offset_s: float = 0.0
     flat_field: dict[str, list[Path]] = field(default_factory=dict)
     bit_depth: int | None = None
+    gimbal: Path | None = None
+
+
+@dataclass
+class PayloadCamera:
+    """The payload's upward camera: which camera it is and how far the canopy trails it."""
+    camera: str
+    trailing_distance_m: float | None = None
 
 
 @dataclass
@@ -64,6 +76,7 @@ class Take:
     calibration_board: Path | None = None
     calibration_sources: dict[str, Path] = field(default_factory=dict)
     calibration_timestamps: dict[str, Path] = field(default_factory=dict)
+    payload_camera: PayloadCamera | None = None
 
     @property
     def file(self) -> Path:
@@ -105,6 +118,30 @@ class Take:
             timestamps=stamps, offsets_s={c.name: c.offset_s for c in self.cameras},
             source_fps={n: s.fps for n, s in self.sources.items()},
             timestamp_files={c.name: str(c.timestamps) for c in self.cameras if c.timestamps})
+
+    @cached_property
+    def gimbals(self) -> dict:
+        """name -> core.gimbal.GimbalHistory for every camera with a gimbal file."""
+        from .gimbal import read_gimbal_csv
+
+        return {c.name: read_gimbal_csv(c.gimbal, c.name) for c in self.cameras if c.gimbal}
+
+    def pointed_cameras(self, k: int) -> dict:
+        """Frame set k's cameras: the calibrated camera turned to its gimbal's recorded pointing
+        (the calibrated one where it has no gimbal), None where the camera has no frame in the
+        set or its gimbal file no row for that frame."""
+        fs = self.time_base.frame_set(k)
+        out = {}
+        for cam in self.rig:
+            recorded = fs.frames[cam.name]
+            history = self.gimbals.get(cam.name)
+            if recorded is None:
+                out[cam.name] = None
+            elif history is None:
+                out[cam.name] = cam
+            else:
+                out[cam.name] = history.camera_at(cam, recorded)
+        return out
 
     def read_frame(self, name: str, index: int, *, flat_field: bool = False):
         """Recorded frame `index` of camera `name` for analysis: native samples, or with
@@ -209,18 +246,36 @@ def load_take(path: str | Path) -> Take:
             raise InputError(f"camera {cam['name']!r}: bit_depth {bit_depth!r} must be an integer 1..16", path=file)
         entries.append(CameraEntry(name=str(cam["name"]), source=_resolve(root, cam["source"]),
                                    timestamps=_resolve(root, cam.get("timestamps")),
-                                   offset_s=float(cam.get("offset_s", 0.0)), flat_field=flat, bit_depth=bit_depth))
+                                   offset_s=float(cam.get("offset_s", 0.0)), flat_field=flat, bit_depth=bit_depth,
+                                   gimbal=_resolve(root, cam.get("gimbal"))))
     names = [e.name for e in entries]
     if len(set(names)) != len(names):
         raise InputError(f"camera names repeat: {names}", path=file, fix="give each camera its own name")
     fps = info.get("fps")
     gt = data.get("ground_truth", {}).get("path")
     board, cal_sources, cal_stamps = _calibration_footage(root, data.get("calibration_footage"), names, file)
+    payload = _payload_camera(data.get("payload_camera"), names, file)
     return Take(root=root, name=str(info.get("name", root.name)), calibration=_resolve(root, info["calibration"]),
                 cameras=entries, fps=None if fps is None else float(fps),
                 calibration_format=info.get("calibration_format"),
                 calibration_units=str(info.get("calibration_units", "m")), ground_truth=_resolve(root, gt),
-                calibration_board=board, calibration_sources=cal_sources, calibration_timestamps=cal_stamps)
+                calibration_board=board, calibration_sources=cal_sources, calibration_timestamps=cal_stamps,
+                payload_camera=payload)
+
+
+def _payload_camera(table: dict | None, names: list[str], file: Path) -> PayloadCamera | None:
+    """The [payload_camera] table (see the module doc)."""
+    if not table:
+        return None
+    name = str(table.get("camera", names[0] if len(names) == 1 else ""))
+    if name not in names:
+        raise InputError(f"[payload_camera] camera {name!r} is not one of the take's cameras ({', '.join(names)})",
+                         path=file, fix="name the upward camera as in its [[camera]] entry")
+    dist = table.get("trailing_distance_m")
+    if dist is not None and (not isinstance(dist, (int, float)) or not dist > 0):
+        raise InputError(f"[payload_camera] trailing_distance_m {dist!r} must be a positive number of metres",
+                         path=file)
+    return PayloadCamera(camera=name, trailing_distance_m=None if dist is None else float(dist))
 
 
 def _calibration_footage(root: Path, table: dict | None, names: list[str], file: Path):
@@ -276,6 +331,8 @@ def take_document(take: Take) -> dict:
             entry["bit_depth"] = int(c.bit_depth)
         if c.flat_field:
             entry["flat_field"] = {k: [_relative(take.root, f) for f in v] for k, v in c.flat_field.items()}
+        if c.gimbal:
+            entry["gimbal"] = _relative(take.root, c.gimbal)
         cams.append(entry)
     doc = {"format": FORMAT, "take": info, "camera": cams}
     if take.ground_truth:
@@ -286,6 +343,11 @@ def take_document(take: Take) -> dict:
         if take.calibration_timestamps:
             table["timestamps"] = {n: _relative(take.root, p) for n, p in take.calibration_timestamps.items()}
         doc["calibration_footage"] = table
+    if take.payload_camera:
+        table = {"camera": take.payload_camera.camera}
+        if take.payload_camera.trailing_distance_m is not None:
+            table["trailing_distance_m"] = take.payload_camera.trailing_distance_m
+        doc["payload_camera"] = table
     return doc
 
 
