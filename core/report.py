@@ -423,6 +423,8 @@ PRODUCTS = [
     ("velocity", "Surface velocities (KLT, CPD)", ["velocity_klt.csv", "velocity_cpd.csv"], ["velocity"]),
     ("skirt", "Skirt", ["skirt.csv", "skirt"], ["skirt_contours", "skirt"]),
     ("profile", "Canopy profile", ["profile.csv"], ["profile"]),
+    ("system", "Canopy–payload system (ground cameras)", ["system.csv", "swing_frequency.csv"],
+     ["system_attitude", "system_swing", "system_spectrum", "system_hodograph", "system_velocity", "system_aoa"]),
 ]
 _SUMMARY_KEYS = {"area": ["area"], "tilt": ["tilt"], "velocity": ["velocity_klt", "velocity_cpd", "velocity"],
                  "skirt": ["skirt"], "profile": ["profile"], "series": ["series"]}
@@ -443,6 +445,13 @@ PLOT_CAPTIONS = {
     "skirt": "Skirt diameter (and twice the mean radius), height and the RMS of the contour fit.",
     "profile": "Canopy profile: where the canopy lies along its axis at each radius, as a probability density "
                "per radius bin; the reference profile as circles when given.",
+    "system_attitude": "Canopy–payload distance and spatial pitch (plumb) angle θsp from the TSPI tracks; the truth "
+                       "dashed on a synthetic take.",
+    "system_swing": "Swing angle observed in each camera's image plane (canopy→payload against image down).",
+    "system_spectrum": "Amplitude spectra of the image-plane swing angles; dotted: the dominant frequencies found.",
+    "system_hodograph": "Horizontal projection of Δp = P_canopy − P_payload.",
+    "system_velocity": "East, north and up groundspeed of canopy and payload (smoothing differentiator).",
+    "system_aoa": "Spatial angle of attack: canopy→payload axis against each body's airspeed.",
 }
 
 
@@ -676,6 +685,31 @@ def _figures(key: str, pdir: Path, summary_products: dict) -> dict:
         rows.append(("reference profile", text))
         if info.get("status") not in (None, "ok"):
             rows.append(("status", f"{info['status']}" + (f": {info['reason']}" if info.get("reason") else "")))
+    elif key == "system":
+        t = read_table(pdir / "system.csv")
+        if t is not None:
+            plumb = t.num("plumb_deg")
+            rows.append(("frame sets with canopy and payload", f"{int(np.isfinite(plumb).sum())} of {len(t)}"))
+            rows.append(("canopy–payload distance, median (min – max)", _spread(t.num("distance_m"), 2, "m")))
+            rows.append(("plumb angle, median (min – max)", _spread(plumb, 2, "deg")))
+            rows.append(("angle of attack canopy / payload, median",
+                         f"{fmt(_median(t.num('canopy_aoa_deg')), 2)} / {fmt(_median(t.num('payload_aoa_deg')), 2)} deg"))
+            failures = _failures(_csv_failures(t, ["plumb_deg"]))
+        f = read_table(pdir / "swing_frequency.csv")
+        if f is not None:
+            with (pdir / "swing_frequency.csv").open(newline="") as fh:
+                for r in csv.DictReader(fh):
+                    text = (f"{fmt(float(r['frequency_hz']), 4)} Hz ± {fmt(float(r['sigma_hz']), 5)} "
+                            f"(period {fmt(float(r['period_s']), 3)} s)") if r["frequency_hz"] else r["status"]
+                    rows.append((f"swing frequency, {r['source']}", text))
+        sys_summary = pdir / "system_summary.json"
+        truth = _read_json(sys_summary).get("truth") if sys_summary.is_file() else None
+        if isinstance(truth, dict):
+            rows.append(("against truth: plumb RMS / AoA RMS canopy, payload",
+                         f"{fmt(truth.get('plumb_rms_deg'), 3)} / {fmt(truth.get('canopy_aoa_rms_deg'), 3)}, "
+                         f"{fmt(truth.get('payload_aoa_rms_deg'), 3)} deg"))
+            for name, e in (truth.get("swing_frequency_error_percent") or {}).items():
+                rows.append((f"against truth: swing frequency error, {name}", f"{fmt(e, 3)} %"))
     # whatever else the job put in the summary for this product, as it is
     for sk in _SUMMARY_KEYS.get(key, []):
         d = summary_products.get(sk)

@@ -58,21 +58,26 @@ def distance_smoothed(times_s: np.ndarray, xyz: np.ndarray, origin: np.ndarray, 
     return out, r_fit
 
 
-def robust_local_fit(times_s: np.ndarray, values: np.ndarray, window_s: float, order: int) -> np.ndarray:
+def robust_local_fit(times_s: np.ndarray, values: np.ndarray, window_s: float, order: int,
+                     derivative: int = 0) -> np.ndarray:
     """Each value replaced by a Huber-weighted polynomial of `order` fitted to the samples
     within window_s / 2 of it (a robust Savitzky-Golay); kept as it is where the window holds
-    too few samples. NaN values take no part and stay NaN."""
+    too few samples. NaN values take no part and stay NaN. derivative = 1 gives the fitted
+    polynomial's rate of change instead (a smoothing differentiator), NaN where the window
+    holds too few samples."""
     t = np.asarray(times_s, float)
     y = np.asarray(values, float)
     out = np.full_like(y, np.nan)
     good = np.isfinite(y) & np.isfinite(t)
     tg, yg = t[good], y[good]
-    fit = yg.copy()
+    fit = yg.copy() if derivative == 0 else np.full_like(yg, np.nan)
     half = 0.5 * window_s
     for i, ti in enumerate(tg):
         m = np.abs(tg - ti) <= half
         if m.sum() > order + 1:
-            fit[i] = np.polyval(_robust_polyfit((tg[m] - ti) / half, yg[m], order), 0.0)
+            coef = _robust_polyfit((tg[m] - ti) / half, yg[m], order)
+            fit[i] = np.polyval(np.polyder(coef, derivative), 0.0) / half ** derivative if derivative else \
+                np.polyval(coef, 0.0)
     out[good] = fit
     return out
 
