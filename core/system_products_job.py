@@ -18,8 +18,9 @@ Writes, under TAKE/analysis/products/:
                          take is synthetic (kind "ground")
     plots/system_*.png   (core.system_plots)
 
-Positions are smoothed and differentiated with one local cubic over `window_s` (a smoothing
-differentiator); a frame whose canopy or payload has no position keeps its row, empty, with
+Velocities come from a smoothing differentiator (a local cubic over `window_s`, by default
+half the measured swing period); Δp, the distance, the plumb angle and the angle of attack's
+axis use the positions as triangulated (their common pointing noise cancels in Δp); a frame whose canopy or payload has no position keeps its row, empty, with
 the reason in `status`.
 """
 from __future__ import annotations
@@ -38,7 +39,7 @@ from .csv_table import write_csv
 from .errors import InputError
 from .swing import dominant_frequency
 from .system_motion import (angle_of_attack_deg, angle_rms_deg, groundspeed, image_swing_deg, mean_wind,
-                            principal_swing, read_wind_profile, smoothed, system_geometry, wind_at)
+                            principal_swing, read_wind_profile, system_geometry, wind_at)
 from .take import Take, load_take, write_atomic
 from .track_files import read_track_2d_csv, read_track_csv
 
@@ -52,7 +53,7 @@ FREQUENCY_COLUMNS = ["source", "frequency_hz", "period_s", "sigma_hz", "amplitud
 
 @dataclass
 class SystemProductsConfig:
-    window_s: float = 1.0                 # smoothing differentiator's window
+    window_s: float | None = None         # smoothing differentiator's window; None: half the swing period
     wind: list | None = None              # [VE, VN] m/s; None: the mean of canopy and payload groundspeed
     wind_profile: str | None = None       # CSV z_m,ve_mps,vn_mps instead of a constant wind
     f_min_hz: float | None = None         # swing frequency search band; None: 2 cycles over the record
@@ -126,18 +127,23 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     t = canopy.time_s
     Pc = np.where(canopy.ok[:, None], canopy.xyz, np.nan)
     Pp = np.where(payload.ok[:, None], payload.xyz, np.nan)
-    Pc_s, Pp_s = smoothed(t, Pc, config.window_s), smoothed(t, Pp, config.window_s)
-    Vc, Vp = groundspeed(t, Pc, config.window_s), groundspeed(t, Pp, config.window_s)
+    # the 3D swing first: its period sets the differentiator's window
+    tspi_swing = dominant_frequency(t, principal_swing(Pc - Pp), f_min_hz=config.f_min_hz, f_max_hz=config.f_max_hz)
+    window, window_why = _window(config, tspi_swing, t)
+    Vc, Vp = groundspeed(t, Pc, window), groundspeed(t, Pp, window)
     if profile is not None:
-        wind_c, wind_p, wind_text = wind_at(Pc_s[:, 2], profile), wind_at(Pp_s[:, 2], profile), "profile"
+        wind_c, wind_p, wind_text = wind_at(Pc[:, 2], profile), wind_at(Pp[:, 2], profile), "profile"
     else:
         w = np.array([*config.wind, 0.0]) if config.wind is not None else mean_wind(Vc, Vp)
         wind_c = wind_p = np.broadcast_to(w, Vc.shape)
         wind_text = "given" if config.wind is not None else "mean groundspeed of canopy and payload"
     Ac, Ap = Vc - wind_c, Vp - wind_p
-    geo = system_geometry(Pc_s, Pp_s)
-    aoa_c = angle_of_attack_deg(Pc_s, Pp_s, Ac)
-    aoa_p = angle_of_attack_deg(Pc_s, Pp_s, Ap)
+    # Δp from the positions as measured: the pointing noise that dominates each position is
+    # common to canopy and payload (same camera, same frame) and cancels in the difference,
+    # while smoothing would cut the swing's peaks
+    geo = system_geometry(Pc, Pp)
+    aoa_c = angle_of_attack_deg(Pc, Pp, Ac)
+    aoa_p = angle_of_attack_deg(Pc, Pp, Ap)
 
     out = take.analysis_dir / "products"
     rows = []
@@ -155,10 +161,9 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     names, swing = _swing_rows(tracks, canopy.frame, t)
     files["swing_image"] = str(write_csv(out / "swing_image.csv", ["frame", "time_s"] + [f"{n}_swing_deg" for n in names],
                                          [[int(k), t[i], *swing[i]] for i, k in enumerate(canopy.frame)]))
-    sources = {n: swing[:, v] for v, n in enumerate(names)}
-    sources["tspi"] = principal_swing(np.where(np.array([r[-1] == "ok" for r in rows])[:, None], geo.delta, np.nan))
-    freqs = {name: dominant_frequency(t, values, f_min_hz=config.f_min_hz, f_max_hz=config.f_max_hz)
-             for name, values in sources.items()}
+    freqs = {n: dominant_frequency(t, swing[:, v], f_min_hz=config.f_min_hz, f_max_hz=config.f_max_hz)
+             for v, n in enumerate(names)}
+    freqs["tspi"] = tspi_swing
     files["swing_frequency"] = str(write_csv(out / "swing_frequency.csv", FREQUENCY_COLUMNS, [
         [name, f.frequency_hz, f.period_s, f.sigma_hz, f.amplitude, f.n_samples, f.n_filled, f.duration_s, f.status]
         for name, f in freqs.items()]))
@@ -166,6 +171,7 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     ok = np.array([r[-1] == "ok" for r in rows])
     summary = {
         "take": str(take.root), "options": asdict(config), "frame_sets": len(rows), "frames_ok": int(ok.sum()),
+        "derivative_window_s": window, "derivative_window": window_why,
         "wind": {"source": wind_text, "ve_mps": float(np.nanmean(wind_c[:, 0])),
                  "vn_mps": float(np.nanmean(wind_c[:, 1]))},
         "swing_frequency": {n: f.as_dict() for n, f in freqs.items()},
@@ -187,6 +193,21 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     summary["elapsed_s"] = round(time.time() - started, 3)
     write_atomic(out / "system_summary.json", json.dumps(summary, indent=2, default=float))
     return summary
+
+
+def _window(config: SystemProductsConfig, swing, t: np.ndarray) -> tuple[float, str]:
+    """The smoothing differentiator's window: given, else half the measured swing period (a
+    local cubic over half a period follows the swing and averages the most noise; measured on
+    the synthetic take, 0.35-0.6 of a period all keep the angle of attack within 0.5 deg RMS),
+    else 1 s."""
+    if config.window_s is not None:
+        if not config.window_s > 0:
+            raise InputError(f"derivative window {config.window_s!r} s must be positive")
+        return float(config.window_s), "given"
+    dt = float(np.nanmedian(np.diff(t))) if len(t) > 1 else 1.0
+    if swing.status == "ok":
+        return max(0.5 * swing.period_s, 6 * dt), f"half the 3D swing period {swing.period_s:.3f} s"
+    return max(1.0, 6 * dt), f"1 s (no swing period: {swing.status})"
 
 
 def _stats(v) -> dict:
@@ -230,7 +251,7 @@ def _accuracy(truth, frames, ok, geo, aoa_c, aoa_p, Vc, Vp, freqs) -> dict:
 
 def _wind_of(doc: dict) -> list[float]:
     w = doc.get("wind", {})
-    return [float(w.get("ve_mps", w.get("ve", 0.0))), float(w.get("vn_mps", w.get("vn", 0.0)))]
+    return [float(w.get("east_m_s", w.get("ve_mps", 0.0))), float(w.get("north_m_s", w.get("vn_mps", 0.0)))]
 
 
 def _swing_frequency_of(doc: dict) -> float | None:

@@ -185,7 +185,7 @@ def test_system_products_job_on_analytic_tracks(tmp_path):
     payload = canopy - L * np.column_stack([-np.sin(theta), np.zeros(n), np.cos(theta)])
     (root / "truth").mkdir()
     (root / "truth" / "truth.toml").write_text(tomli_w.dumps({"format": "chutescope-truth/1", "kind": "ground",
-                                                              "wind": {"ve_mps": 2.1, "vn_mps": 3.5},
+                                                              "wind": {"east_m_s": 2.1, "north_m_s": 3.5},
                                                               "swing": {"frequency_hz": f0}}))
     vel_c = np.tile([2.1, 3.5, -6.0], (n, 1))
     dtheta = math.radians(10.0) * 2 * np.pi * f0 * np.cos(2 * np.pi * f0 * t)
@@ -209,7 +209,11 @@ def test_system_products_job_on_analytic_tracks(tmp_path):
         uv = np.column_stack([P[:, 0] * 10, -P[:, 2] * 10])   # an image of the x-z plane, v down
         write_track_2d_csv(tracks / f"{name}_2d.csv", [Track2D("cam1", np.arange(n), t, np.arange(n), uv,
                                                                np.ones(n), np.zeros(n), ["ok"] * n)])
-    s = run_system_products(take)
+    from chutescope.core.system_products_job import SystemProductsConfig
+
+    default = run_system_products(take, SystemProductsConfig(plots=False))
+    assert default["derivative_window_s"] == pytest.approx(0.5 / f0, rel=0.01)   # half the measured period
+    s = run_system_products(take, SystemProductsConfig(window_s=1.0))
     out = root / "analysis" / "products"
     with (out / "system.csv").open() as fh:
         rows = list(csv.DictReader(fh))
