@@ -157,6 +157,26 @@ def cmd_synth_uplook(args) -> int:
     return 0
 
 
+def cmd_synth_ground(args) -> int:
+    from ..core.synth.ground_cameras import make_ground_take
+
+    path = make_ground_take(args.dir, n_cameras=args.cameras, width=args.width, height=args.height, fps=args.fps,
+                            duration_s=args.duration, seed=args.seed, second_parachute=args.second_parachute,
+                            lose_camera=args.lose_camera, gimbal_short_s=args.gimbal_short, noise=not args.no_noise)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_synth_payload_camera(args) -> int:
+    from ..core.synth.payload_camera import make_payload_camera_take
+
+    path = make_payload_camera_take(args.dir, width=args.width, height=args.height, n_frames=args.frames, fps=args.fps,
+                                    seed=args.seed, glare=not args.no_glare, occlusion=not args.no_occlusion,
+                                    noise=not args.no_noise)
+    print(f"wrote {path}")
+    return 0
+
+
 # ---- blend / demo ----------------------------------------------------------------------
 def cmd_blend(args) -> int:
     from ..addon.batch import build_blend
@@ -278,13 +298,46 @@ def _point(text: str, option: str, n: int) -> list[float]:
     return values
 
 
+def _system_products(take, args) -> None:
+    from ..core.system_products_job import SystemProductsConfig, run_system_products
+
+    config = SystemProductsConfig(window_s=args.derivative_window,
+                                  wind=_point(args.wind, "--wind", 2) if args.wind else None,
+                                  wind_profile=args.wind_profile)
+    s = run_system_products(take, config)
+    print(f"system: {s['frames_ok']} of {s['frame_sets']} frame sets with canopy and payload; wind "
+          f"{s['wind']['ve_mps']:+.2f} E {s['wind']['vn_mps']:+.2f} N m/s ({s['wind']['source']})")
+    for name, f in s["swing_frequency"].items():
+        if f["status"] == "ok":
+            print(f"  swing {name}: {f['frequency_hz']:.4f} Hz ± {f['sigma_hz']:.5f} (period {f['period_s']:.3f} s)")
+        else:
+            print(f"  swing {name}: {f['status']}")
+    t = s.get("truth")
+    if t:
+        errs = ", ".join(f"{n} {e:+.3f} %" for n, e in t["swing_frequency_error_percent"].items())
+        print(f"against the synthetic truth: swing frequency {t['swing_frequency_hz']:.4f} Hz, errors {errs}; "
+              f"plumb RMS {t['plumb_rms_deg']:.3f} deg, angle of attack RMS canopy {t['canopy_aoa_rms_deg']:.3f} deg, "
+              f"payload {t['payload_aoa_rms_deg']:.3f} deg, groundspeed RMS canopy "
+              f"{t['canopy_groundspeed_rms_m_s']:.3f} m/s, payload {t['payload_groundspeed_rms_m_s']:.3f} m/s")
+    print(f"wrote {Path(s['files']['system']).parent}: system.csv, swing_image.csv, swing_frequency.csv, plots")
+
+
 def cmd_products(args) -> int:
     from ..core.frame_runner import ConsoleProgress
     from ..core.products_job import ProductsConfig, run_products
     from ..core.reconstruct_job import parse_frames
+    from ..core.system_products_job import has_system_tracks
     from ..core.take import load_take
 
     take = load_take(args.take)
+    if has_system_tracks(take):
+        _system_products(take, args)
+        if not (take.analysis_dir / "clouds").is_dir():   # a ground-camera take: no canopy clouds
+            if not args.no_report:
+                from ..core.report import write_report
+
+                print(f"wrote {write_report(take.root, make_plots=False)}")
+            return 0
     window = None
     if args.profile_window:
         window = _point(args.profile_window.replace(":", ","), "--profile-window", 2)
@@ -363,13 +416,85 @@ def cmd_fea(args) -> int:
     return 0
 
 
+TRACK_TARGETS = ("vent", "canopy,payload", "canopy-relative")
+
+
+def _track_target(text: str) -> str:
+    """--target: vent, canopy,payload (either order) or canopy-relative."""
+    parts = sorted(p.strip() for p in text.split(","))
+    if parts == ["canopy", "payload"]:
+        return "canopy,payload"
+    if text in TRACK_TARGETS:
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: choose vent, canopy,payload (ground cameras) or canopy-relative "
+                                     "(the payload's upward camera)")
+
+
+def _cmd_track_system(args) -> int:
+    from ..core.frame_runner import ConsoleProgress
+    from ..core.system_track_job import SystemTrackConfig, run_system_tracking
+
+    config = SystemTrackConfig(middle=args.start, max_reproj_px=args.max_reproj_px or 3.0,
+                               smooth_window_s=args.smooth_window or 1.0, outlier_filter=not args.no_outlier_filter)
+    with ConsoleProgress("score cameras", unit="camera") as progress:
+        s = run_system_tracking(args.take, config=config, progress=progress)
+    for body, b in s["bodies"].items():
+        sig = b["expected_sigma_m"]
+        print(f"{body}: {b['frames_ok']} of {s['frame_sets']} frame sets triangulated, pooled reprojection "
+              f"{b['pooled_reprojection_px']:.3f} px, expected sigma E/N/U {sig['east']:.3f}/{sig['north']:.3f}/"
+              f"{sig['up']:.3f} m")
+        for name, counts in b["camera_status"].items():
+            print(f"  {name}: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}")
+    t = s.get("truth")
+    if t:
+        print("against the synthetic truth:")
+        for name, c in t["cameras"].items():
+            ce, pe = c["canopy_centre_error_px"], c["payload_centre_error_px"]
+            print(f"  {name}: classified right {c['classified_right']} of {c['frames_both_visible']} frames with both "
+                  f"visible (wrong {c['classified_wrong']}, not measured {c['not_measured']}); centre RMS canopy "
+                  f"{ce.get('rms', float('nan')):.3f} px, payload {pe.get('rms', float('nan')):.3f} px")
+        for body, b in t["bodies"].items():
+            r, e = b["rms_m"], b["expected_sigma_m"]
+            print(f"  {body}: RMS E/N/U {r['east']:.3f}/{r['north']:.3f}/{r['up']:.3f} m "
+                  f"(geometry explains {e['east']:.3f}/{e['north']:.3f}/{e['up']:.3f} m) over {b['frames']} sets")
+    print(f"wrote {Path(s['take']) / 'analysis' / 'tracks'}: canopy.csv, payload.csv, their _2d.csv, "
+          "system_summary.json")
+    return 0
+
+
+def _cmd_track_relative(args) -> int:
+    from ..core.canopy_relative_job import run_canopy_relative
+    from ..core.frame_runner import ConsoleProgress
+
+    with ConsoleProgress("canopy-relative", unit="set") as progress:
+        s = run_canopy_relative(args.take, trailing_distance_m=args.trailing_distance, progress=progress)
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(s.get("counts", {}).items()))
+    print(f"canopy-relative: {counts}; {s['seconds_per_frame'] * 1000:.0f} ms per frame; twist "
+          f"{s.get('twist_convention', '')}")
+    for note in s.get("notes", []):
+        print(f"  note: {note}")
+    t = s.get("truth")
+    if t:
+        tw, ce, de = t["twist_error_deg"], t["centre_error_px"], t["displacement_error_m"]
+        print(f"against the synthetic truth: twist error RMS {tw['rms']:.4f} deg, max {tw['max']:.4f} deg over "
+              f"{tw['n']} frames; centre RMS {ce['rms']:.3f} px; displacement RMS {1000 * de['rms']:.2f} mm; "
+              f"flagged: glare {t['glare_flagged']} of {t['glare_frames']}, occluded {t['occluded_flagged']} of "
+              f"{t['occluded_frames']}, clean {t['clean_flagged']} of {t['clean_frames']}")
+    print(f"wrote {s['files']['track']} and {s['files']['summary']}")
+    return 0
+
+
 def cmd_track(args) -> int:
+    if args.target == "canopy,payload":
+        return _cmd_track_system(args)
+    if args.target == "canopy-relative":
+        return _cmd_track_relative(args)
     from ..core.frame_runner import ConsoleProgress
     from ..core.track_job import TrackConfig, run_tracking
 
     hints = {name: _point(v, "--hint", 2) for name, v in _pairs(args.hint, "--hint").items()}
     config = TrackConfig(vent_radius_px=args.vent_radius_px, vent_diameter_m=args.vent_diameter, range_m=args.range,
-                         hints=hints, min_score=args.min_score, max_reproj_px=args.max_reproj_px,
+                         hints=hints, min_score=args.min_score, max_reproj_px=args.max_reproj_px or 1.0,
                          flat_field=args.flat_field, rig=args.rig, pose="off" if args.no_pose_correction else "auto",
                          smooth_window_s=args.smooth_window,
                          pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None)
@@ -543,6 +668,31 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--no-lines", action="store_true",
                     help="leave out the suspension lines and gap radials (an unoccluded vent, for measuring trackers)")
     up.set_defaults(func=cmd_synth_uplook)
+    gr = synth.add_parser("ground", help="gimbal ground cameras tracking a descending canopy and payload (paper 000)")
+    gr.add_argument("dir", help="output folder (must not exist or be empty)")
+    gr.add_argument("--cameras", type=int, default=3, help="3 or 4 ground cameras (default 3)")
+    gr.add_argument("--width", type=int, default=640)
+    gr.add_argument("--height", type=int, default=480)
+    gr.add_argument("--fps", type=float, default=10.0)
+    gr.add_argument("--duration", type=float, default=60.0, help="seconds of video (default 60)")
+    gr.add_argument("--seed", type=int, default=0)
+    gr.add_argument("--second-parachute", action="store_true", help="a second canopy in view early in the take")
+    gr.add_argument("--lose-camera", metavar="NAME:T0:T1", help="that camera's gimbal loses the system from T0 to T1 s")
+    gr.add_argument("--gimbal-short", type=float, default=0.0, metavar="S",
+                    help="gimbal files end this many seconds before the video")
+    gr.add_argument("--no-noise", action="store_true", help="no sensor or encoder noise")
+    gr.set_defaults(func=cmd_synth_ground)
+    pc = synth.add_parser("payload-camera", help="the payload's upward camera watching a red/green canopy (paper 000)")
+    pc.add_argument("dir", help="output folder (must not exist or be empty)")
+    pc.add_argument("--width", type=int, default=600)
+    pc.add_argument("--height", type=int, default=400)
+    pc.add_argument("--frames", type=int, default=72)
+    pc.add_argument("--fps", type=float, default=30.0)
+    pc.add_argument("--seed", type=int, default=0)
+    pc.add_argument("--no-glare", action="store_true", help="no sun glare frames")
+    pc.add_argument("--no-occlusion", action="store_true", help="no riser occlusion frames")
+    pc.add_argument("--no-noise", action="store_true", help="no sensor noise")
+    pc.set_defaults(func=cmd_synth_payload_camera)
 
     blend = sub.add_parser("blend", help="build a .blend of a take (cameras, footage, time base) with the bpy module")
     blend.add_argument("take", help="take folder or take.toml")
@@ -583,23 +733,34 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--frames", help="only these frame sets (A:B[:STEP])")
     exp.set_defaults(func=cmd_export)
 
-    trk = sub.add_parser("track", help="track the vent hole in every camera and triangulate it",
-                         description="Disk-template tracking of the vent in every camera (normalized correlation, "
-                                     "sub-pixel), forward and backward from a start frame set, robust multi-view "
-                                     "triangulation, and the distance-smoothed trajectory. Writes "
-                                     "TAKE/analysis/tracks/vent.csv, vent_2d.csv, vent_tilt.csv, vent_summary.json. "
-                                     "Uses the pose-corrected rig of `reconstruct` when there is one.")
+    trk = sub.add_parser("track", help="track the vent, the canopy and payload, or the canopy from the payload",
+                         description="--target vent: disk-template tracking of the vent in every camera (normalized "
+                                     "correlation, sub-pixel), forward and backward from a start frame set, robust "
+                                     "multi-view triangulation, and the distance-smoothed trajectory; writes "
+                                     "TAKE/analysis/tracks/vent.csv, vent_2d.csv, vent_tilt.csv, vent_summary.json and "
+                                     "uses the pose-corrected rig of `reconstruct` when there is one. "
+                                     "--target canopy,payload: two-object scoring in every gimbal camera and TSPI "
+                                     "triangulation; writes tracks/canopy.csv, payload.csv, their _2d.csv and "
+                                     "system_summary.json. --target canopy-relative: colour segmentation of the "
+                                     "payload's upward camera; writes tracks/canopy_relative.csv.")
     trk.add_argument("take", help="take folder or take.toml")
-    trk.add_argument("--target", default="vent", choices=["vent"], help="what to track (default vent)")
-    trk.add_argument("--start", type=int, help="frame set to start from (default: the first where the vent is found)")
+    trk.add_argument("--target", default="vent", type=_track_target, metavar="vent|canopy,payload|canopy-relative",
+                     help="what to track (default vent)")
+    trk.add_argument("--start", type=int, help="frame set to start from (vent default: the first where the vent is "
+                                               "found; canopy,payload default: the middle frame set)")
+    trk.add_argument("--trailing-distance", type=float, metavar="M",
+                     help="canopy-relative: camera to canopy distance, metres (default: the take's [payload_camera])")
+    trk.add_argument("--no-outlier-filter", action="store_true",
+                     help="canopy,payload: keep the pixel histories' outliers")
     trk.add_argument("--vent-radius-px", type=float, help="template radius in pixels (default: found by search)")
     trk.add_argument("--vent-diameter", type=float, help="vent diameter, metres (with --range: radius from the lenses)")
     trk.add_argument("--range", type=float, help="distance to the vent, metres (with --vent-diameter)")
     trk.add_argument("--hint", action="append", metavar="NAME=U,V",
                      help="the vent's pixel position in camera NAME at the start frame set; repeat per camera")
     trk.add_argument("--min-score", type=float, default=0.5, help="reject views correlating below this (default 0.5)")
-    trk.add_argument("--max-reproj-px", type=float, default=1.0,
-                     help="drop a view missing the triangulated point by more (default 1.0)")
+    trk.add_argument("--max-reproj-px", type=float,
+                     help="drop a view missing the triangulated point by more (default 1.0 for the vent, 3.0 for "
+                          "canopy,payload)")
     trk.add_argument("--rig", help="calibration to triangulate with (default: pose-corrected rig, else the take's)")
     trk.add_argument("--no-pose-correction", action="store_true", help="use the take's calibration as it is")
     trk.add_argument("--flat-field", default="auto", choices=["auto", "on", "off"])
@@ -608,9 +769,12 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--pivot", metavar="X,Y,Z", help="tilt about this world point (default: the rig origin)")
     trk.set_defaults(func=cmd_track)
 
-    prd = sub.add_parser("products", help="projected area, tilt, velocities, skirt contours, profile, report",
-                         description="The canopy data products from the take's clouds and vent track: one CSV per "
-                                     "product under TAKE/analysis/products/, PNG plots, and TAKE/analysis/report.html.")
+    prd = sub.add_parser("products", help="projected area, tilt, velocities, skirt contours, profile, swing, plumb "
+                                          "angle, angle of attack, report",
+                         description="The canopy data products from the take's clouds and vent track, and the "
+                                     "canopy-payload system products from the canopy and payload tracks of ground "
+                                     "cameras: one CSV per product under TAKE/analysis/products/, PNG plots, and "
+                                     "TAKE/analysis/report.html.")
     prd.add_argument("take", help="take folder or take.toml")
     prd.add_argument("--frames", help="A:B[:STEP] frame sets (default: every frame set with a cloud)")
     prd.add_argument("--pivot", metavar="X,Y,Z", help="world point the canopy swings about, e.g. the line "
@@ -630,6 +794,11 @@ def build_parser() -> argparse.ArgumentParser:
     prd.add_argument("--cpd-dims", type=int, default=2, choices=[2, 3], help="CPD in the plane (2) or in 3D")
     prd.add_argument("--no-velocity", action="store_true", help="skip the velocities (the slowest product)")
     prd.add_argument("--no-report", action="store_true", help="write the products without report.html")
+    prd.add_argument("--wind", metavar="VE,VN", help="ground cameras: constant wind, m/s east and north (default: the "
+                                                     "mean groundspeed of canopy and payload, as the paper)")
+    prd.add_argument("--wind-profile", metavar="CSV", help="ground cameras: wind by height, columns z_m,ve_mps,vn_mps")
+    prd.add_argument("--derivative-window", type=float, metavar="SECONDS",
+                     help="ground cameras: the smoothing differentiator's window (default: half the swing period)")
     prd.set_defaults(func=cmd_products)
 
     fea = sub.add_parser("fea", help="align an FEA canopy mesh to the measured clouds and compare",
