@@ -27,7 +27,7 @@ def _fresh_action(obj: bpy.types.Object, name: str):
     except ImportError:
         action_ensure_channelbag_for_slot = None
     if action_ensure_channelbag_for_slot is not None and hasattr(action, "slots"):
-        slot = action.slots.new(id_type="OBJECT", name=obj.name)
+        slot = action.slots.new(id_type=getattr(obj, "id_type", "OBJECT"), name=obj.name)
         adt.action = action
         adt.action_slot = slot
         fcurves = action_ensure_channelbag_for_slot(action, slot).fcurves
@@ -80,6 +80,39 @@ def key_track(obj: bpy.types.Object, frames, location, props: dict | None = None
         obj[name] = float(finite[0]) if len(finite) else 0.0
         _key_channel(new_fcurve, f'["{name}"]', 0, frames, values, code, "")
     return obj.animation_data.action
+
+
+def key_pose(obj: bpy.types.Object, frames, location, quaternion, props: dict | None = None, *,
+             action_name: str | None = None) -> None:
+    """Animate obj's location (n, 3) and rotation quaternion (n, 4: w, x, y, z) at scene frames
+    (a moving camera: a gimbal's pointing); props: name -> (frames, values) keyed as custom
+    properties, NaN = no key. Earlier animation of obj is replaced."""
+    frames = np.asarray(frames, np.float64).ravel()
+    location = np.asarray(location, np.float64).reshape(-1, 3)
+    quaternion = np.asarray(quaternion, np.float64).reshape(-1, 4)
+    obj.rotation_mode = "QUATERNION"
+    new_fcurve = _fresh_action(obj, action_name or f"{obj.name} pointing")
+    code = _INTERPOLATION["LINEAR"]
+    if len(frames):
+        obj.location = location[0].tolist()
+        obj.rotation_quaternion = quaternion[0].tolist()
+    for axis in range(3):
+        _key_channel(new_fcurve, "location", axis, frames, location[:, axis], code, "Object Transforms")
+    for axis in range(4):
+        _key_channel(new_fcurve, "rotation_quaternion", axis, frames, quaternion[:, axis], code, "Object Transforms")
+    for name, (prop_frames, values) in (props or {}).items():
+        values = np.asarray(values, np.float64).ravel()
+        finite = values[np.isfinite(values)]
+        obj[name] = float(finite[0]) if len(finite) else 0.0
+        _key_channel(new_fcurve, f'["{name}"]', 0, np.asarray(prop_frames, np.float64).ravel(), values, code, "")
+
+
+def key_property(id_block, data_path: str, frames, values, *, action_name: str) -> None:
+    """Animate one float property of any ID (e.g. a camera's `lens` for zoom) at scene frames."""
+    frames = np.asarray(frames, np.float64).ravel()
+    values = np.asarray(values, np.float64).ravel()
+    new_fcurve = _fresh_action(id_block, action_name)
+    _key_channel(new_fcurve, data_path, 0, frames, values, _INTERPOLATION["LINEAR"], "")
 
 
 def fcurve_of(obj: bpy.types.Object, data_path: str, index: int = 0):

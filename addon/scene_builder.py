@@ -5,7 +5,7 @@ import bpy
 from mathutils import Matrix
 
 from ..core.aligned_footage import prepare_aligned_footage
-from ..core.blender_camera import blender_camera_params
+from ..core.blender_camera import blender_camera_params, gimbal_animation
 from ..core.take import Take
 from ..core.timebase import blender_fps
 
@@ -96,6 +96,18 @@ def set_render_frame(scene: bpy.types.Scene, cam) -> None:
     scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = params.pixel_aspect
 
 
+def _animate_gimbal(obj, data, moving, notes: list) -> None:
+    """Key a gimbal camera's pointing (and zoom) from its recorded azimuth/elevation."""
+    from .animation import key_pose, key_property
+
+    key_pose(obj, moving.frames, moving.location, moving.quaternion, action_name=f"{obj.name} gimbal")
+    if moving.lens_mm is not None:
+        key_property(data, "lens", moving.frames, moving.lens_mm, action_name=f"{obj.name} zoom")
+    obj["chutescope_gimbal"] = True
+    if len(moving.frames) == 0:
+        notes.append(f"{obj.name}: its gimbal file has no pointing for any frame set")
+
+
 def build_take_scene(take: Take, scene: bpy.types.Scene | None = None, *, footage: bool = True) -> dict:
     """Cameras, clips and the rig frame of `take` in `scene`. Returns what was built."""
     scene = scene or bpy.context.scene
@@ -147,6 +159,9 @@ def build_take_scene(take: Take, scene: bpy.types.Scene | None = None, *, footag
             bg.clip_user.use_render_undistorted = True
             data.show_background_images = True
             obj["chutescope_missing_sets"] = footage_info.n_missing
+        moving = gimbal_animation(take, cam.name)
+        if moving is not None:
+            _animate_gimbal(obj, data, moving, notes)
         cameras[cam.name] = obj
     scene.camera = cameras[first.name]
 

@@ -200,3 +200,32 @@ def triangulate_clip_tracks(scene, take, max_reproj_px: float = 1.0) -> dict[str
                 and track_name[len(HAND_PREFIX):] not in results):
             _remove(obj)
     return results
+
+
+def build_relative_empty(scene, take, path) -> tuple[int, int]:
+    """Empty "canopy relative" from tracks/canopy_relative.csv: located at the canopy centre in
+    the world (trailing distance along the upward camera's axis), turned by the twist about it,
+    with twist_deg, dx_m and dy_m keyed as properties. Returns (frames measured, frames)."""
+    from ..core.canopy_relative_pose import read_canopy_relative, relative_pose_world
+    from ..core.errors import InputError
+    from .animation import key_pose
+
+    pc = take.payload_camera
+    if pc is None:
+        raise InputError("the take has no [payload_camera]", path=take.file,
+                         fix="name the upward camera in take.toml's [payload_camera]")
+    if pc.trailing_distance_m is None:
+        raise InputError("[payload_camera] has no trailing_distance_m", path=take.file,
+                         fix="give the camera-to-canopy distance in metres")
+    rel = read_canopy_relative(path)
+    xyz, quat = relative_pose_world(take.rig[pc.camera], rel, pc.trailing_distance_m)
+    coll = _take_collection(scene, take)
+    name = "canopy relative"
+    obj = _empty(coll, name, KIND_RAW, "ARROWS", 0.1 * pc.trailing_distance_m, "file")
+    ok = np.all(np.isfinite(xyz), axis=1)
+    frames = np.asarray(rel.frame, float)
+    props = {"twist_deg": (frames, rel.twist_deg), "dx_m": (frames, rel.dxy_m[:, 0]), "dy_m": (frames, rel.dxy_m[:, 1])}
+    key_pose(obj, frames[ok], xyz[ok], quat[ok], props, action_name=obj.name)
+    _store_status(obj, np.asarray(rel.frame, np.int64), list(rel.status))
+    return int(ok.sum()), len(rel.frame)
+

@@ -112,3 +112,43 @@ def camera_view_to_pixels(xy_ndc: np.ndarray, width: int, height: int) -> np.nda
     """bpy_extras world_to_camera_view (x, y in [0,1], y up) -> OpenCV pixel coordinates."""
     xy = np.asarray(xy_ndc, dtype=float)
     return np.stack([xy[..., 0] * width - 0.5, (1.0 - xy[..., 1]) * height - 0.5], axis=-1)
+
+
+@dataclass
+class CameraAnimation:
+    """A gimbal camera's Blender animation: per scene frame its location, its rotation as a
+    unit quaternion (w, x, y, z; signs kept continuous so interpolation takes the short way)
+    and, where the gimbal file records zoom, the lens in mm. Frames without a pointing are
+    left out (no key)."""
+    frames: np.ndarray
+    location: np.ndarray        # (n, 3)
+    quaternion: np.ndarray      # (n, 4) w, x, y, z
+    lens_mm: np.ndarray | None  # (n,) or None without zoom
+
+
+def gimbal_animation(take, name: str, sensor_width_mm: float = SENSOR_WIDTH_MM) -> CameraAnimation | None:
+    """The animation of camera `name` of a take whose camera has a gimbal file; None without one."""
+    from scipy.spatial.transform import Rotation
+
+    history = take.gimbals.get(name)
+    if history is None:
+        return None
+    frames, loc, mats, lens = [], [], [], []
+    for k in range(take.time_base.n_sets):
+        cam = take.pointed_cameras(k)[name]
+        if cam is None:
+            continue
+        M = matrix_world(cam)
+        frames.append(k)
+        loc.append(M[:3, 3])
+        mats.append(M[:3, :3])
+        lens.append(cam.fx * sensor_width_mm / cam.width)
+    if not frames:
+        return CameraAnimation(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)), None)
+    xyzw = Rotation.from_matrix(np.array(mats)).as_quat()
+    q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
+    for i in range(1, len(q)):
+        if q[i] @ q[i - 1] < 0:
+            q[i] = -q[i]
+    return CameraAnimation(np.array(frames, float), np.array(loc), q,
+                           np.array(lens) if history.focal_px is not None else None)

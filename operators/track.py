@@ -1,5 +1,6 @@
-"""Tracking: Track Vent (core.track_job, then the empties), Import Tracks (empties from the
-track files on disk), Push Vent to Clips (the automatic 2D vent track into the Movie Clip
+"""Tracking: Track Vent (core.track_job, then the empties), Track Canopy and Payload (ground
+cameras, core.system_track_job), Track Canopy from Payload (the upward camera,
+core.canopy_relative_job), Import Tracks (empties from the track files on disk), Push Vent to Clips (the automatic 2D vent track into the Movie Clip
 Editor for checking and correcting), Triangulate Clip Tracks (hand guidance)."""
 import bpy
 
@@ -9,6 +10,8 @@ from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError, InputError
 
 VENT = "vent"
+BODIES = ("canopy", "payload")
+RELATIVE_FILE = "canopy_relative.csv"
 
 
 def _ok_frames(track) -> int:
@@ -24,9 +27,13 @@ def import_tracks(operator, context, take) -> set:
     folder = tracks_dir(take)
     vent_file = folder / f"{VENT}.csv"
     hand_files = sorted(folder.glob("hand_*.csv")) if folder.is_dir() else []
-    if not vent_file.is_file() and not hand_files:
+    body_files = [folder / f"{b}.csv" for b in BODIES if (folder / f"{b}.csv").is_file()]
+    relative_file = folder / RELATIVE_FILE
+    if not vent_file.is_file() and not hand_files and not body_files and not relative_file.is_file():
         return fail(operator, state, str(InputError(
-            "no track files", path=vent_file, fix="press Track Vent (or run `chutescope track TAKE --target vent`)")))
+            f"no track files (vent.csv, canopy.csv and payload.csv, {RELATIVE_FILE} or hand_*.csv)", path=folder,
+            fix="press Track Vent, Track Canopy and Payload or Track Canopy from Payload (or run "
+                "`chutescope track TAKE --target ...`)")))
     done = []
     try:
         if vent_file.is_file():
@@ -34,8 +41,17 @@ def import_tracks(operator, context, take) -> set:
             built = build_track_empties(context.scene, take, track, VENT)
             done.append(f"vent {_ok_frames(track)}/{len(track.frame)} frames"
                         + ("" if built["smooth"] is not None else " (no smoothed track)"))
-        else:
+        elif not body_files and not relative_file.is_file():
             operator.report({"WARNING"}, f"file {vent_file}: no vent track yet")
+        for path in body_files:
+            track = read_track_csv(path)
+            build_track_empties(context.scene, take, track, path.stem)
+            done.append(f"{path.stem} {_ok_frames(track)}/{len(track.frame)} frames")
+        if relative_file.is_file():
+            from ..addon.track_empties import build_relative_empty
+
+            n_ok, n = build_relative_empty(context.scene, take, relative_file)
+            done.append(f"canopy relative {n_ok}/{n} frames")
         for path in hand_files:
             track = read_track_csv(path)
             build_track_empties(context.scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
@@ -129,6 +145,102 @@ class CHUTESCOPE_OT_track_vent(TakeOperator, ModalJobOperator, bpy.types.Operato
         return import_tracks(self, context, take)
 
 
+def _system_job(take_file, start, max_reproj_px, tracker, progress=None):
+    from ..core.system_track_job import SystemTrackConfig, run_system_tracking
+    from ..core.take import load_take
+
+    tracker.job_progress = progress
+    config = SystemTrackConfig(middle=start, max_reproj_px=max_reproj_px)
+    return run_system_tracking(load_take(take_file), config=config, progress=tracker)
+
+
+def _relative_job(take_file, tracker, progress=None):
+    from ..core.canopy_relative_job import run_canopy_relative
+    from ..core.take import load_take
+
+    tracker.job_progress = progress
+    return run_canopy_relative(load_take(take_file), progress=tracker)
+
+
+class _TrackingJob(TakeOperator, ModalJobOperator):
+    """A tracking job in a worker, then its empties (Import Tracks)."""
+
+    bl_options = {"REGISTER"}
+    redraw_view3d = True
+
+    def job_state(self, context):
+        return context.scene.chutescope_tracking
+
+    def make_job(self, take, state):
+        raise NotImplementedError
+
+    def execute(self, context):
+        state = context.scene.chutescope_tracking
+        try:
+            take = scene_take(context.scene)
+            self._tracker = JobProgress()
+            job = self.make_job(take, state)
+        except ChuteScopeError as exc:
+            return fail(self, state, str(exc))
+        state.status, state.message, state.progress = "running", "", ""
+        return self.start_job(context, job)
+
+    def finish_job(self, context, job):
+        state = context.scene.chutescope_tracking
+        state.progress = ""
+        failed = job_failed(self, state, job, self.bl_label)
+        if failed is not None:
+            return failed
+        try:
+            take = scene_take(context.scene)
+        except ChuteScopeError as exc:
+            return fail(self, state, str(exc))
+        return import_tracks(self, context, take)
+
+
+class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
+    """Find and track the canopy and the payload in every ground (gimbal) camera, triangulate them
+    into east-north-up positions, and show them as animated empties"""
+
+    bl_idname = "chutescope.track_system"
+    bl_label = "Track Canopy and Payload"
+    job_label = "tracking canopy and payload"
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        if not any(c.gimbal for c in scene_take(context.scene).cameras):
+            cls.poll_message_set("the take's cameras have no gimbal files (ground cameras)")
+            return False
+        return True
+
+    def make_job(self, take, state):
+        start = state.start_frame if state.start_frame >= 0 else None
+        return Job(_system_job, str(take.file), start, max(float(state.max_reproj_px), 3.0), self._tracker)
+
+
+class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
+    """Measure the canopy's position and twist relative to the payload from the payload's upward
+    camera (colour segmentation of the red and green panels)"""
+
+    bl_idname = "chutescope.track_canopy_relative"
+    bl_label = "Track Canopy from Payload"
+    job_label = "measuring the canopy from the payload camera"
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        if scene_take(context.scene).payload_camera is None:
+            cls.poll_message_set("the take has no [payload_camera] (an upward camera on the payload)")
+            return False
+        return True
+
+    def make_job(self, take, state):
+        return Job(_relative_job, str(take.file), self._tracker)
+
+
 class CHUTESCOPE_OT_import_tracks(TakeOperator, bpy.types.Operator):
     """Show the tracks already on disk (analysis/tracks: vent.csv, hand_*.csv) as animated empties"""
 
@@ -215,5 +327,5 @@ class CHUTESCOPE_OT_triangulate_clip_tracks(TakeOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (CHUTESCOPE_OT_track_vent, CHUTESCOPE_OT_import_tracks, CHUTESCOPE_OT_push_vent_to_clips,
-           CHUTESCOPE_OT_triangulate_clip_tracks)
+CLASSES = (CHUTESCOPE_OT_track_vent, CHUTESCOPE_OT_track_system, CHUTESCOPE_OT_track_canopy_relative,
+           CHUTESCOPE_OT_import_tracks, CHUTESCOPE_OT_push_vent_to_clips, CHUTESCOPE_OT_triangulate_clip_tracks)

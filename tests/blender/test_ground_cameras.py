@@ -1,0 +1,103 @@
+"""Ground gimbal cameras in Blender: each camera's pointing animated from its azimuth/elevation
+history (the Blender camera at every frame images like the pointed OpenCV camera), and the
+canopy/payload tracks and the payload camera's canopy-relative track as empties."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from chutescope.core.blender_camera import matrix_world  # noqa: E402
+from chutescope.core.take import load_take  # noqa: E402
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module")
+def ground_take(tmp_path_factory):
+    from chutescope.core.synth.ground_cameras import make_ground_take
+
+    path = make_ground_take(tmp_path_factory.mktemp("ground") / "take", width=320, height=240, duration_s=4.0,
+                            gimbal_short_s=0.5)
+    return load_take(path)
+
+
+@pytest.fixture
+def ground_scene(clean_blend, ground_take):
+    from chutescope.addon.scene_builder import build_take_scene
+
+    scene = bpy.context.scene
+    scene.chutescope.take_path = str(ground_take.file)
+    build_take_scene(ground_take, scene)
+    return scene
+
+
+def test_gimbal_cameras_follow_their_recorded_pointing(ground_scene, ground_take):
+    from chutescope.addon.scene_builder import take_cameras
+
+    cams = take_cameras(ground_scene)
+    n = ground_take.time_base.n_sets
+    for k in (0, n // 3, n // 2):
+        ground_scene.frame_set(k)
+        pointed = ground_take.pointed_cameras(k)
+        for name, obj in cams.items():
+            assert obj.get("chutescope_gimbal")
+            want = matrix_world(pointed[name])
+            got = np.array(obj.matrix_world)
+            assert np.allclose(got[:3, 3], want[:3, 3], atol=1e-3)
+            assert np.allclose(got[:3, :3], want[:3, :3], atol=1e-6), (name, k)
+    # the gimbal files end half a second early: those frames have no key, the pose holds
+    frames_without = [k for k in range(n) if ground_take.pointed_cameras(k)["cam1"] is None]
+    assert frames_without and frames_without[0] > n // 2
+
+
+def test_system_tracks_become_empties(ground_scene, ground_take):
+    from chutescope.addon.track_empties import scene_track_objects, track_values_at
+    from chutescope.core.system_track_job import run_system_tracking
+    from chutescope.core.track_files import read_track_csv
+
+    run_system_tracking(ground_take)
+    assert bpy.ops.chutescope.import_tracks() == {"FINISHED"}
+    names = {o["chutescope_track"] for o in scene_track_objects(ground_scene)}
+    assert {"canopy", "payload"} <= names
+    canopy = read_track_csv(ground_take.analysis_dir / "tracks" / "canopy.csv")
+    k = int(np.flatnonzero(canopy.ok)[0])
+    obj = next(o for o in scene_track_objects(ground_scene) if o["chutescope_track"] == "canopy")
+    values = track_values_at(obj, k)
+    assert values["status"] == "ok"
+    assert np.allclose(values["xyz"], canopy.xyz[k], atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def payload_take(tmp_path_factory):
+    from chutescope.core.canopy_relative_job import run_canopy_relative
+    from chutescope.core.synth.payload_camera import make_payload_camera_take
+
+    take = load_take(make_payload_camera_take(tmp_path_factory.mktemp("payload") / "take", width=300, height=200,
+                                              n_frames=12))
+    run_canopy_relative(take)
+    return take
+
+
+def test_canopy_relative_empty_carries_position_and_twist(clean_blend, payload_take):
+    import math
+
+    from chutescope.addon.scene_builder import build_take_scene
+    from chutescope.core.canopy_relative_pose import read_canopy_relative
+
+    scene = bpy.context.scene
+    scene.chutescope.take_path = str(payload_take.file)
+    build_take_scene(payload_take, scene)
+    assert bpy.ops.chutescope.import_tracks() == {"FINISHED"}
+    obj = bpy.data.objects["canopy relative"]
+    rel = read_canopy_relative(payload_take.analysis_dir / "tracks" / "canopy_relative.csv")
+    cam = payload_take.rig[payload_take.payload_camera.camera]
+    L = payload_take.payload_camera.trailing_distance_m
+    for k in np.flatnonzero([s == "ok" for s in rel.status])[:3]:
+        scene.frame_set(int(rel.frame[k]))
+        M = np.array(obj.matrix_world)
+        # back in the camera frame: (dx, dy, L), and the empty's x axis turned by the twist
+        Xc = cam.R @ M[:3, 3] + cam.t
+        assert np.allclose(Xc, [rel.dxy_m[k, 0], rel.dxy_m[k, 1], L], atol=1e-4)
+        x_cam = cam.R @ M[:3, 0]
+        assert math.degrees(math.atan2(x_cam[1], x_cam[0])) == pytest.approx(rel.twist_deg[k], abs=1e-3)
+        assert obj["twist_deg"] == pytest.approx(rel.twist_deg[k], abs=1e-3)
