@@ -330,14 +330,23 @@ def cmd_products(args) -> int:
     from ..core.take import load_take
 
     take = load_take(args.take)
+    # paper 000's systems: the ground cameras' canopy/payload tracks, the payload camera's track
+    other_products = False
     if has_system_tracks(take):
         _system_products(take, args)
-        if not (take.analysis_dir / "clouds").is_dir():   # a ground-camera take: no canopy clouds
-            if not args.no_report:
-                from ..core.report import write_report
+        other_products = True
+    relative = take.analysis_dir / "tracks" / "canopy_relative.csv"
+    if relative.is_file():
+        from ..core.system_plots import plot_canopy_relative
 
-                print(f"wrote {write_report(take.root, make_plots=False)}")
-            return 0
+        print(f"wrote {plot_canopy_relative(relative, take.analysis_dir / 'products')[0]}")
+        other_products = True
+    if other_products and not (take.analysis_dir / "clouds").is_dir():   # no canopy clouds to measure
+        if not args.no_report:
+            from ..core.report import write_report
+
+            print(f"wrote {write_report(take.root, make_plots=False)}")
+        return 0
     window = None
     if args.profile_window:
         window = _point(args.profile_window.replace(":", ","), "--profile-window", 2)

@@ -425,7 +425,9 @@ PRODUCTS = [
     ("profile", "Canopy profile", ["profile.csv"], ["profile"]),
     ("system", "Canopy–payload system (ground cameras)", ["system.csv", "swing_frequency.csv"],
      ["system_attitude", "system_swing", "system_spectrum", "system_hodograph", "system_velocity", "system_aoa"]),
+    ("canopy_relative", "Canopy from the payload camera", ["plots/canopy_relative.png"], ["canopy_relative"]),
 ]
+OTHER_SYSTEMS = {"system", "canopy_relative"}   # paper 000's systems, shown only where the take has them
 _SUMMARY_KEYS = {"area": ["area"], "tilt": ["tilt"], "velocity": ["velocity_klt", "velocity_cpd", "velocity"],
                  "skirt": ["skirt"], "profile": ["profile"], "series": ["series"]}
 # summary entries the key figures below already say (the rest of an entry is shown as it is)
@@ -452,6 +454,8 @@ PLOT_CAPTIONS = {
     "system_hodograph": "Horizontal projection of Δp = P_canopy − P_payload.",
     "system_velocity": "East, north and up groundspeed of canopy and payload (smoothing differentiator).",
     "system_aoa": "Spatial angle of attack: canopy→payload axis against each body's airspeed.",
+    "canopy_relative": "The canopy seen from the payload's upward camera: twist (0 with the red panel along the "
+                       "camera's +x) and displacement of its centre; frames not measured marked by their reason.",
 }
 
 
@@ -710,6 +714,21 @@ def _figures(key: str, pdir: Path, summary_products: dict) -> dict:
                          f"{fmt(truth.get('payload_aoa_rms_deg'), 3)} deg"))
             for name, e in (truth.get("swing_frequency_error_percent") or {}).items():
                 rows.append((f"against truth: swing frequency error, {name}", f"{fmt(e, 3)} %"))
+    elif key == "canopy_relative":
+        rel_summary = pdir.parent / "tracks" / "canopy_relative_summary.json"
+        info = _read_json(rel_summary) if rel_summary.is_file() else {}
+        counts = info.get("counts") or {}
+        rows.append(("frame sets by status", ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "—"))
+        if info.get("trailing_distance_m") is not None:
+            rows.append(("trailing distance", fmt(info["trailing_distance_m"], 3, "m")))
+        truth = info.get("truth") if isinstance(info.get("truth"), dict) else None
+        if truth:
+            tw, ce = truth.get("twist_error_deg", {}), truth.get("centre_error_px", {})
+            rows.append(("against truth: twist error RMS / max", f"{fmt(tw.get('rms'), 4)} / {fmt(tw.get('max'), 4)} deg"))
+            rows.append(("against truth: centre error RMS", fmt(ce.get("rms"), 3, "px")))
+            rows.append(("against truth: glare / occluded frames flagged",
+                         f"{truth.get('glare_flagged')} of {truth.get('glare_frames')} / "
+                         f"{truth.get('occluded_flagged')} of {truth.get('occluded_frames')}"))
     # whatever else the job put in the summary for this product, as it is
     for sk in _SUMMARY_KEYS.get(key, []):
         d = summary_products.get(sk)
@@ -784,6 +803,8 @@ def _products_section(ctx: _Ctx) -> dict:
     for key, title, files, plot_names in PRODUCTS:
         present = [f for f in files if (pdir / f).exists()]
         entry = {"key": key, "title": title, "files": ", ".join(files)}
+        if not present and key in OTHER_SYSTEMS:
+            continue     # the products of another kind of take (ground or payload cameras): not missing here
         if not present:
             entry.update(status=NOT_RUN, command=cmd, why=f"no {' or '.join(files)} in analysis/products/")
             items.append(entry)

@@ -112,3 +112,25 @@ def plot_system_products(products_dir: str | Path, *, truth_columns: dict | None
         _finish(ax, "time (s)", "spatial angle of attack αsp (deg)")
         written.append(_save(fig, plots / "system_aoa.png"))
     return written
+
+
+def plot_canopy_relative(track_csv: str | Path, products_dir: str | Path) -> list[Path]:
+    """canopy_relative.png: the payload camera's canopy twist and displacement vs time (paper
+    000, Fig. 4), frames it could not measure marked along the bottom by their reason."""
+    from .canopy_relative_pose import read_canopy_relative
+
+    rel = read_canopy_relative(track_csv)
+    plots = Path(products_dir) / PLOTS_DIR
+    fig = _figure(8, 5)
+    ax1, ax2 = fig.add_subplot(211), fig.add_subplot(212)
+    ax1.plot(rel.time_s, rel.twist_deg, ".", ms=3, label="twist")
+    reasons = sorted({s.split(":")[0] for s in rel.status if s != "ok"})
+    for i, why in enumerate(reasons):
+        m = np.array([s.split(":")[0] == why for s in rel.status])
+        ax1.plot(rel.time_s[m], np.full(m.sum(), -175.0 + 10 * i), "|", ms=8, label=f"not measured: {why}")
+    ax1.set_ylim(-185, 185)
+    _finish(ax1, "time (s)", "canopy twist (deg)")
+    ax2.plot(rel.time_s, 100 * rel.dxy_m[:, 0], lw=0.8, label="x (camera right)")
+    ax2.plot(rel.time_s, 100 * rel.dxy_m[:, 1], lw=0.8, label="y (camera down)")
+    _finish(ax2, "time (s)", "canopy displacement (cm)")
+    return [_save(fig, plots / "canopy_relative.png")]

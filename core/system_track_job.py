@@ -33,7 +33,7 @@ import numpy as np
 from .errors import InputError
 from .take import Take, load_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
-from .track_triangulation import OK
+from .track_triangulation import OK, frame_status_text
 from .trajectory import robust_local_fit
 from .tspi import position_sigma_m, triangulate_bearings
 from . import two_object_scoring as tos
@@ -165,7 +165,8 @@ def run_system_tracking(take: Take | str | Path, config: SystemTrackConfig | Non
         smooth = np.column_stack([robust_local_fit(times, np.where(tri.ok, tri.xyz[:, i], np.nan),
                                                    config.smooth_window_s, 3) for i in range(3)])
         track = Track3D(frame=np.arange(n), time_s=times, xyz=tri.xyz, xyz_smooth=smooth, reproj_px=tri.reproj_px,
-                        n_views=tri.n_views, status=list(tri.status))
+                        n_views=tri.n_views,
+                        status=[frame_status_text(st, tri.view_status[k], names) for k, st in enumerate(tri.status)])
         write_track_csv(out / f"{body}.csv", track)
         write_track_2d_csv(out / f"{body}_2d.csv", [
             Track2D(camera=name, frame=np.arange(n), time_s=times, camera_frame=tb.frame_index[v],

@@ -33,7 +33,7 @@ from .camera import Rig
 from .errors import InputError
 from .take import Take, load_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
-from .track_triangulation import OK, triangulate_track
+from .track_triangulation import OK, frame_status_text, triangulate_track
 from .trajectory import distance_smoothed, tilt_deg
 from . import vent_tracker as vt
 
@@ -331,13 +331,6 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
                   notes, t_start)
 
 
-def _frame_status(status: str, view_status: np.ndarray, names: list[str]) -> str:
-    if status == OK:
-        return OK
-    why = [f"{n}: {s}" for n, s in zip(names, view_status) if s not in (OK, status)]
-    return f"{status} ({'; '.join(why)})" if why else status
-
-
 def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig, rig_file: str, flat_field: bool,
            radius_used: dict, start_k, notes: list, t_start: float, failed: bool = False) -> dict:
     names = take.camera_names
@@ -346,7 +339,7 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
     ok = tri.ok
     smooth, _ = distance_smoothed(tb.times_s, tri.xyz, origin, order=config.smooth_order,
                                   window_s=config.smooth_window_s)
-    status = [_frame_status(s, tri.view_status[i], names) for i, s in enumerate(tri.status)]
+    status = [frame_status_text(s, tri.view_status[i], names) for i, s in enumerate(tri.status)]
     track = Track3D(frame=np.arange(tb.n_sets), time_s=tb.times_s, xyz=tri.xyz, xyz_smooth=smooth,
                     reproj_px=tri.reproj_px, n_views=tri.n_views, status=status)
     out.mkdir(parents=True, exist_ok=True)

@@ -170,3 +170,11 @@ def triangulate_track(rig: Rig, uv: np.ndarray, *, max_reproj_px: float = 1.0,
     return TrackTriangulation(xyz=X, reproj_px=rms, reproj_per_view=per_view, used=use & ok[:, None],
                               status=status, view_status=vstat, camera_names=[c.name for c in cams])
 
+
+def frame_status_text(status: str, view_status, names: list[str]) -> str:
+    """A frame set's status for the track files: "ok", or the reason with each view's own, e.g.
+    `one view (cam2: low score; cam3: dropped)`."""
+    if status == OK:
+        return OK
+    why = [f"{n}: {s}" for n, s in zip(names, view_status) if s not in (OK, status)]
+    return f"{status} ({'; '.join(why)})" if why else status
