@@ -210,18 +210,23 @@ def build_relative_empty(scene, take, path) -> tuple[int, int]:
     from ..core.errors import InputError
     from .animation import key_pose
 
+    import json
+
+    # the camera and trailing distance the track was measured with (its summary), else the take's
+    summary_file = Path(path).with_name("canopy_relative_summary.json")
+    summary = json.loads(summary_file.read_text()) if summary_file.is_file() else {}
     pc = take.payload_camera
-    if pc is None:
-        raise InputError("the take has no [payload_camera]", path=take.file,
-                         fix="name the upward camera in take.toml's [payload_camera]")
-    if pc.trailing_distance_m is None:
-        raise InputError("[payload_camera] has no trailing_distance_m", path=take.file,
-                         fix="give the camera-to-canopy distance in metres")
+    camera = summary.get("camera") or (pc.camera if pc else None)
+    distance = summary.get("trailing_distance_m") or (pc.trailing_distance_m if pc else None)
+    if camera is None or distance is None:
+        raise InputError("the canopy-relative track has no camera or trailing distance", path=summary_file,
+                         fix="re-run `chutescope track TAKE --target canopy-relative`, or give [payload_camera] "
+                             "camera and trailing_distance_m in take.toml")
     rel = read_canopy_relative(path)
-    xyz, quat = relative_pose_world(take.rig[pc.camera], rel, pc.trailing_distance_m)
+    xyz, quat = relative_pose_world(take.rig[camera], rel, float(distance))
     coll = _take_collection(scene, take)
     name = "canopy relative"
-    obj = _empty(coll, name, KIND_RAW, "ARROWS", 0.1 * pc.trailing_distance_m, "file")
+    obj = _empty(coll, name, KIND_RAW, "ARROWS", 0.1 * float(distance), "file")
     ok = np.all(np.isfinite(xyz), axis=1)
     frames = np.asarray(rel.frame, float)
     props = {"twist_deg": (frames, rel.twist_deg), "dx_m": (frames, rel.dxy_m[:, 0]), "dy_m": (frames, rel.dxy_m[:, 1])}

@@ -466,9 +466,11 @@ def _cmd_track_system(args) -> int:
             r, e = b["rms_m"], b["expected_sigma_m"]
             print(f"  {body}: RMS E/N/U {r['east']:.3f}/{r['north']:.3f}/{r['up']:.3f} m "
                   f"(geometry explains {e['east']:.3f}/{e['north']:.3f}/{e['up']:.3f} m) over {b['frames']} sets")
+    for name in s.get("never_classified", []):
+        print(f"  note: {name} never found two bodies it could classify as canopy and payload")
     print(f"wrote {Path(s['take']) / 'analysis' / 'tracks'}: canopy.csv, payload.csv, their _2d.csv, "
           "system_summary.json")
-    return 0
+    return 1 if s["status"] == "failed" else 0
 
 
 def _cmd_track_relative(args) -> int:
@@ -484,9 +486,11 @@ def _cmd_track_relative(args) -> int:
         print(f"  note: {note}")
     t = s.get("truth")
     if t:
+        nan = float("nan")
         tw, ce, de = t["twist_error_deg"], t["centre_error_px"], t["displacement_error_m"]
-        print(f"against the synthetic truth: twist error RMS {tw['rms']:.4f} deg, max {tw['max']:.4f} deg over "
-              f"{tw['n']} frames; centre RMS {ce['rms']:.3f} px; displacement RMS {1000 * de['rms']:.2f} mm; "
+        print(f"against the synthetic truth: twist error RMS {tw.get('rms', nan):.4f} deg, max "
+              f"{tw.get('max', nan):.4f} deg over {tw.get('n', 0)} frames; centre RMS {ce.get('rms', nan):.3f} px; "
+              f"displacement RMS {1000 * de.get('rms', nan):.2f} mm; "
               f"flagged: glare {t['glare_flagged']} of {t['glare_frames']}, occluded {t['occluded_flagged']} of "
               f"{t['occluded_frames']}, clean {t['clean_flagged']} of {t['clean_frames']}")
     print(f"wrote {s['files']['track']} and {s['files']['summary']}")

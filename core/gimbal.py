@@ -12,9 +12,12 @@ is the zoom: the focal length in pixels at that frame (fx and fy scale together,
 principal point stays).
 
 The take's calibration holds each camera's intrinsics and its extrinsics with the gimbal at
-azimuth 0, elevation 0: the surveyed centre C = -Rᵀt and the mount rotation. At a frame the
-camera is R = R_mount · R_pointing(az, el), with R_mount = R_cal · R_pointing(0, 0)ᵀ (the
-identity for a perfectly levelled, north-aligned mount) and t = -R·C.
+azimuth 0, elevation 0: the surveyed centre C = -Rᵀt and the mount's rotation. At a frame the
+camera is R = R_pointing(az, el) · B, with B = R_pointing(0, 0)ᵀ · R_cal and t = -R·C. B is
+the gimbal base's rotation in the world (the identity for a levelled, north-aligned base): an
+azimuth zero offset or a tilted base is a rotation on the world side of the gimbal axes, which
+is modelled exactly. A camera mis-aimed on its head (a boresight error) is a rotation on the
+camera side; one calibrated pose cannot tell the two apart, and the base is the usual one.
 """
 from __future__ import annotations
 
@@ -50,8 +53,9 @@ def pointing_angles(direction: np.ndarray) -> tuple[float, float]:
 
 
 def mount_rotation(cam_at_zero: Camera) -> np.ndarray:
-    """The mount's rotation: the calibrated rotation at az = el = 0 with that pointing removed."""
-    return cam_at_zero.R @ pointing_rotation(0.0, 0.0).T
+    """The gimbal base's rotation B (world → base): the calibrated rotation at az = el = 0 with
+    that pointing removed."""
+    return pointing_rotation(0.0, 0.0).T @ cam_at_zero.R
 
 
 def camera_pointed(cam_at_zero: Camera, azimuth_rad: float, elevation_rad: float,
@@ -59,7 +63,7 @@ def camera_pointed(cam_at_zero: Camera, azimuth_rad: float, elevation_rad: float
     """The camera at one frame: the calibrated one turned to (azimuth, elevation), zoomed to
     `focal_px` when given."""
     C = cam_at_zero.center
-    R = mount_rotation(cam_at_zero) @ pointing_rotation(azimuth_rad, elevation_rad)
+    R = pointing_rotation(azimuth_rad, elevation_rad) @ mount_rotation(cam_at_zero)
     K = cam_at_zero.K.copy()
     if focal_px is not None and math.isfinite(focal_px):
         scale = focal_px / cam_at_zero.fx
@@ -101,9 +105,11 @@ def read_gimbal_csv(path: str | Path, camera: str | None = None) -> GimbalHistor
                          fix="check the camera's `gimbal` entry in take.toml")
     try:
         with path.open(newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+            numbered = [(n, r) for n, r in enumerate(csv.reader(fh), start=1)
+                        if r and not r[0].lstrip().startswith("#")]
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"gimbal file cannot be read: {exc}", path=path, camera=camera) from exc
+    rows = [r for _, r in numbered]
     header = [c.strip() for c in rows[0]] if rows else []
     if header[:4] != GIMBAL_COLUMNS:
         raise InputError(f"first line must be the header '{','.join(GIMBAL_COLUMNS)}[,{ZOOM_COLUMN}]'",
@@ -112,7 +118,7 @@ def read_gimbal_csv(path: str | Path, camera: str | None = None) -> GimbalHistor
     zoom = ZOOM_COLUMN in header
     zi = header.index(ZOOM_COLUMN) if zoom else None
     frames, values = [], []
-    for line_no, row in enumerate(rows[1:], start=2):
+    for line_no, row in numbered[1:]:
         try:
             frames.append(int(row[0]))
             vals = [float(row[1]), float(row[2]), float(row[3])]
@@ -123,12 +129,15 @@ def read_gimbal_csv(path: str | Path, camera: str | None = None) -> GimbalHistor
         if not all(math.isfinite(v) for v in vals[:3]):
             raise InputError(f"line {line_no} has a non-finite value", path=path, camera=camera,
                              fix="leave out frames without a recorded pointing instead")
+        if zoom and not (math.isnan(vals[3]) or (math.isfinite(vals[3]) and vals[3] > 0)):
+            raise InputError(f"line {line_no}: focal_px {vals[3]!r} must be a positive number of pixels",
+                             path=path, camera=camera, fix="leave the cell empty where the zoom is not known")
         values.append(vals)
     if not frames:
         raise InputError("gimbal file lists no frames", path=path, camera=camera)
     f = np.array(frames)
     if np.any(np.diff(f) <= 0):
-        bad = int(np.argmax(np.diff(f) <= 0)) + 3
+        bad = numbered[1 + int(np.argmax(np.diff(f) <= 0)) + 1][0]
         raise InputError(f"frame indices must increase (line {bad})", path=path, camera=camera,
                          fix="sort the rows by frame and remove repeated frames")
     v = np.array(values)

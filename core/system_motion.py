@@ -1,8 +1,10 @@
 """Motion of the canopy–payload system from its two TSPI tracks (paper 000, Sec. IV).
 
 - Image-plane swing angle per camera: the angle of the canopy→payload pixel vector from the
-  image's down direction, positive toward image right (the gimbal cameras carry no roll, so
-  image down is the vertical's projection). Only what the camera sees: not the total swing.
+  image's down direction, positive toward image right. The gimbal cameras carry no roll, so
+  image down is the vertical's projection at the principal point; off centre the projected
+  vertical leans by about atan(x·tan(elevation)/f) (1.6° at 100 px, f = 2000 px, 30°), which
+  changes the amplitude, not the frequency. Only what the camera sees: not the total swing.
 - Δp(t) = P_canopy − P_payload; its length is the canopy–payload distance; the spatial pitch
   (plumb) angle θ_sp is the angle of Δp from the local vertical; the hodograph is Δp's
   horizontal (east, north) projection.
@@ -88,6 +90,9 @@ def read_wind_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if len(values) < 1:
         raise InputError("wind profile has no rows", path=path)
     v = np.array(values)
+    if not np.all(np.isfinite(v)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0]) + 2
+        raise InputError(f"line {bad} has a value that is not a finite number", path=path)
     order = np.argsort(v[:, 0])
     return v[order, 0], v[order, 1:]
 

@@ -71,9 +71,14 @@ class SystemProductsConfig:
         return cls(**d)
 
 
+SYSTEM_TRACK_FILES = ("canopy.csv", "payload.csv", "canopy_2d.csv", "payload_2d.csv")
+
+
 def has_system_tracks(take: Take) -> bool:
+    """Whether the take has ground-camera tracks: any of their files (an incomplete set is an
+    error run_system_products names, not a reason to skip the products silently)."""
     tracks = take.analysis_dir / "tracks"
-    return (tracks / "canopy.csv").is_file() and (tracks / "payload.csv").is_file()
+    return any((tracks / f).is_file() for f in SYSTEM_TRACK_FILES)
 
 
 def _truth(take: Take) -> tuple[dict, dict] | None:
@@ -103,7 +108,9 @@ def _swing_rows(tracks: Path, frames: np.ndarray, times: np.ndarray) -> tuple[li
             j = pmap.get(int(f))
             if j is None or int(f) not in index:
                 continue
-            if c.status[i] in ("ok", "redetected") and p.status[j] in ("ok", "redetected"):
+            # measured in 2D (the file leaves u, v empty otherwise), whatever the 3D stage made of
+            # the view: the image-plane swing needs no gimbal angles and no other camera
+            if np.all(np.isfinite(c.uv[i])) and np.all(np.isfinite(p.uv[j])):
                 out[index[int(f)], v] = image_swing_deg(c.uv[i], p.uv[j])
     return names, out
 
@@ -113,9 +120,10 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     config = config or SystemProductsConfig()
     started = time.time()
     tracks = take.analysis_dir / "tracks"
-    if not has_system_tracks(take):
-        raise InputError("the take has no canopy and payload tracks", path=tracks,
-                         fix=f"run `bin/chutescope track {take.root} --target canopy,payload` first")
+    missing = [f for f in SYSTEM_TRACK_FILES if not (tracks / f).is_file()]
+    if missing:
+        raise InputError(f"the take's canopy and payload tracks are missing {', '.join(missing)}", path=tracks,
+                         fix=f"run `bin/chutescope track {take.root} --target canopy,payload` (again)")
     profile = read_wind_profile(config.wind_profile) if config.wind_profile else None
     if config.wind is not None and len(config.wind) != 2:
         raise InputError(f"wind {config.wind!r}: give two numbers VE,VN in m/s")

@@ -64,17 +64,23 @@ class SystemTrackConfig:
 
 
 def _gray_reader(take: Take, name: str):
-    """read_gray(k) for frame set k of camera `name`: 8-bit gray, None where it has no frame."""
+    """(read_gray, unreadable): read_gray(k) for frame set k of camera `name` gives 8-bit gray,
+    None where it has no frame or the frame cannot be read (then unreadable[k] says why)."""
     import cv2
 
     row = take.time_base.camera_row(name)
     index = take.time_base.frame_index[row]
+    unreadable: dict[int, str] = {}
 
     def read(k: int):
         i = int(index[k])
         if i < 0:
             return None
-        img = take.read_frame(name, i)
+        try:
+            img = take.read_frame(name, i)
+        except Exception as exc:   # a corrupt frame is one missing frame, not the end of the run
+            unreadable[k] = f"{type(exc).__name__}: {exc}"
+            return None
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         if img.dtype != np.uint8:
@@ -82,7 +88,7 @@ def _gray_reader(take: Take, name: str):
                 float(np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 1.0)
             img = np.clip(img.astype(np.float32) * (255.0 / full), 0, 255).astype(np.uint8)
         return img
-    return read
+    return read, unreadable
 
 
 def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig, progress) -> dict:
@@ -94,7 +100,11 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
     done = {"n": 0}
 
     def one(name):
-        track = tos.score_camera(_gray_reader(take, name), list(range(n)), middle=middle, config=scoring)
+        read, unreadable = _gray_reader(take, name)
+        track = tos.score_camera(read, list(range(n)), middle=middle, config=scoring)
+        for k, why in unreadable.items():
+            for body in BODIES:
+                getattr(track, f"{body}_status")[k] = f"unreadable: {why}"
         done["n"] += 1
         if progress is not None:
             progress(done["n"], len(names))
@@ -130,10 +140,7 @@ def run_system_tracking(take: Take | str | Path, config: SystemTrackConfig | Non
     take.validate()
     tb = take.time_base
     names = take.camera_names
-    missing = [n for n in names if n not in take.gimbals]
-    if missing:
-        raise InputError(f"camera(s) {', '.join(missing)} have no gimbal file", path=take.file,
-                         fix="name each ground camera's azimuth/elevation history as `gimbal = ...` in take.toml")
+    _ = take.gimbals   # read (and check) every gimbal file before the long work; static cameras have none
     scored = _score_all(take, config, scoring, progress)
     n, V = tb.n_sets, len(names)
     times = tb.times_s
@@ -184,6 +191,11 @@ def run_system_tracking(take: Take | str | Path, config: SystemTrackConfig | Non
             "camera_status": {name: _counts(status) for name, status, _ in tracks2d},
         }
     summary["start_frames"] = {name: scored[name].start_frame for name in names}
+    never = [name for name in names if scored[name].start_frame is None]
+    if never:
+        summary["never_classified"] = never
+    if all(b["frames_ok"] == 0 for b in summary["bodies"].values()):
+        summary["status"] = "failed"
     truth = _truth_accuracy(take, scored, results, names)
     if truth is not None:
         summary["truth"] = truth

@@ -50,8 +50,11 @@ def import_tracks(operator, context, take) -> set:
         if relative_file.is_file():
             from ..addon.track_empties import build_relative_empty
 
-            n_ok, n = build_relative_empty(context.scene, take, relative_file)
-            done.append(f"canopy relative {n_ok}/{n} frames")
+            try:
+                n_ok, n = build_relative_empty(context.scene, take, relative_file)
+                done.append(f"canopy relative {n_ok}/{n} frames")
+            except ChuteScopeError as exc:   # the other tracks still come in
+                operator.report({"WARNING"}, str(exc))
         for path in hand_files:
             track = read_track_csv(path)
             build_track_empties(context.scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
@@ -206,17 +209,9 @@ class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     bl_label = "Track Canopy and Payload"
     job_label = "tracking canopy and payload"
 
-    @classmethod
-    def poll(cls, context):
-        if not super().poll(context):
-            return False
-        if not any(c.gimbal for c in scene_take(context.scene).cameras):
-            cls.poll_message_set("the take's cameras have no gimbal files (ground cameras)")
-            return False
-        return True
-
     def make_job(self, take, state):
         start = state.start_frame if state.start_frame >= 0 else None
+        # the panel's gate is the vent's (1 px default); ground cameras' pointing noise needs more
         return Job(_system_job, str(take.file), start, max(float(state.max_reproj_px), 3.0), self._tracker)
 
 
@@ -242,7 +237,8 @@ class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
 
 
 class CHUTESCOPE_OT_import_tracks(TakeOperator, bpy.types.Operator):
-    """Show the tracks already on disk (analysis/tracks: vent.csv, hand_*.csv) as animated empties"""
+    """Show the tracks already on disk (analysis/tracks: vent.csv, canopy.csv, payload.csv,
+    canopy_relative.csv, hand_*.csv) as animated empties"""
 
     bl_idname = "chutescope.import_tracks"
     bl_label = "Import Tracks"

@@ -229,3 +229,23 @@ def test_system_products_job_on_analytic_tracks(tmp_path):
     assert abs(truth["swing_frequency_error_percent"]["tspi"]) < 0.5
     assert s["wind"]["ve_mps"] == pytest.approx(2.1, abs=0.1)
     assert (out / "plots" / "system_attitude.png").is_file() and (out / "plots" / "system_spectrum.png").is_file()
+
+
+def test_a_rotated_gimbal_base_is_modelled_exactly():
+    """A base turned 1 deg in azimuth (north alignment error) and tilted: the calibrated pose
+    at az = el = 0 carries it, and every other pointing follows exactly."""
+    from scipy.spatial.transform import Rotation
+
+    B = Rotation.from_euler("zx", [1.0, 0.3], degrees=True).as_matrix()
+    C = np.array([10.0, -900.0, 2.0])
+    R0 = pointing_rotation(0.0, 0.0) @ B
+    cam0 = Camera("c", 640, 480, K=[[3000, 0, 319.5], [0, 3000, 239.5], [0, 0, 1]], R=R0, t=-R0 @ C)
+    for az, el in ((0.35, 0.8), (-1.2, 0.2), (2.5, 1.1)):
+        assert np.allclose(camera_pointed(cam0, az, el).R, pointing_rotation(az, el) @ B, atol=1e-14)
+
+
+def test_gimbal_zoom_must_be_positive(tmp_path):
+    bad = tmp_path / "zoom.csv"
+    bad.write_text("# recorded by the mount\nframe,time_s,azimuth_deg,elevation_deg,focal_px\n0,0,1,2,4000\n1,0.1,1,2,0\n")
+    with pytest.raises(InputError, match="line 4: focal_px"):
+        read_gimbal_csv(bad, "cam1")

@@ -75,9 +75,33 @@ def test_system_products_against_truth(tracked):
     assert summary["derivative_window"].startswith("half the 3D swing period")
 
 
-def test_a_take_without_gimbal_files_is_refused(tmp_path):
+def test_a_take_where_no_camera_finds_the_system_fails_and_says_so(tmp_path):
+    """Static cameras (no gimbal files) are allowed; here the one camera looks at a coloured canopy
+    from below and never sees a canopy with a payload: the run fails, nothing is invented."""
     from chutescope.core.synth.payload_camera import make_payload_camera_take
 
-    take = load_take(make_payload_camera_take(tmp_path / "up", width=120, height=80, n_frames=2))
-    with pytest.raises(InputError, match="no gimbal file"):
-        run_system_tracking(take)
+    take = load_take(make_payload_camera_take(tmp_path / "up", width=120, height=80, n_frames=3))
+    s = run_system_tracking(take)
+    assert s["status"] == "failed" and s["never_classified"] == ["up"]
+    rows = _rows(take.analysis_dir / "tracks" / "canopy.csv")
+    assert all(r["x"] == "" for r in rows)
+
+
+def test_a_corrupt_frame_is_one_missing_view_and_partial_track_files_are_named(tmp_path):
+    import shutil
+
+    from chutescope.core.synth.ground_cameras import make_ground_take
+
+    take = load_take(make_ground_take(tmp_path / "take", width=320, height=240, duration_s=3.0))
+    (take.root / "footage" / "cam3" / "frame_000010.png").write_bytes(b"not a png")
+    take = load_take(take.root)
+    run_system_tracking(take)
+    cam3 = [r for r in _rows(take.analysis_dir / "tracks" / "canopy_2d.csv") if r["camera"] == "cam3"]
+    assert cam3[10]["status"].startswith("unreadable") and cam3[10]["u"] == ""
+    assert cam3[11]["status"] in ("ok", "redetected")
+    canopy = _rows(take.analysis_dir / "tracks" / "canopy.csv")
+    assert canopy[10]["status"] == "ok" and canopy[10]["n_views"] == "2"     # the other two cameras
+    (take.analysis_dir / "tracks" / "payload_2d.csv").unlink()
+    with pytest.raises(InputError, match="payload_2d.csv"):
+        run_system_products(take)
+    shutil.rmtree(take.analysis_dir)
