@@ -445,7 +445,7 @@ def _cmd_track_system(args) -> int:
 
     config = SystemTrackConfig(middle=args.start, max_reproj_px=args.max_reproj_px or 3.0,
                                smooth_window_s=args.smooth_window or 1.0, outlier_filter=not args.no_outlier_filter)
-    with ConsoleProgress("score cameras", unit="camera") as progress:
+    with ConsoleProgress("score cameras", unit="frame") as progress:
         s = run_system_tracking(args.take, config=config, progress=progress)
     for body, b in s["bodies"].items():
         sig = b["expected_sigma_m"]

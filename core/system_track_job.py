@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
@@ -98,16 +99,23 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
     if not 0 <= middle < n:
         raise InputError(f"start frame set {middle} is outside 0..{n - 1}", fix="give --start within the take")
     done = {"n": 0}
+    total = n * len(names)
+    lock = threading.Lock()
 
     def one(name):
-        read, unreadable = _gray_reader(take, name)
+        raw_read, unreadable = _gray_reader(take, name)
+
+        def read(k):
+            # progress per frame read (a Blender job's Esc raises in here: it stops within a frame)
+            with lock:      # one caller at a time: the counts reach the progress bar in order
+                done["n"] += 1
+                if progress is not None:
+                    progress(done["n"], total)
+            return raw_read(k)
         track = tos.score_camera(read, list(range(n)), middle=middle, config=scoring)
         for k, why in unreadable.items():
             for body in BODIES:
                 getattr(track, f"{body}_status")[k] = f"unreadable: {why}"
-        done["n"] += 1
-        if progress is not None:
-            progress(done["n"], len(names))
         return name, track
     with ThreadPoolExecutor(max_workers=min(len(names), 2)) as pool:   # OpenCV releases the GIL
         return dict(pool.map(one, names))

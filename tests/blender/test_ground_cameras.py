@@ -57,6 +57,10 @@ def test_system_tracks_become_empties(ground_scene, ground_take):
 
     run_system_tracking(ground_take)
     assert bpy.ops.chutescope.import_tracks() == {"FINISHED"}
+    assert ground_scene.chutescope_tracking.status == "done"
+    # the operator runs the same job (blocking in background mode) and imports its empties
+    assert bpy.ops.chutescope.track_system() == {"FINISHED"}
+    assert "canopy" in ground_scene.chutescope_tracking.message
     names = {o["chutescope_track"] for o in scene_track_objects(ground_scene)}
     assert {"canopy", "payload"} <= names
     canopy = read_track_csv(ground_take.analysis_dir / "tracks" / "canopy.csv")
