@@ -434,8 +434,38 @@ def calibrate_rig(names: list[str], sizes: list[tuple[int, int]], observations: 
     std = _parameter_std(prob, info, inlier)
     rig = Rig(result_cams)
     report = _report(rig, prob, obs, residual_all, err_all, inlier, std, model, warnings)
+    for c, entry in enumerate(report["cameras"]):
+        entry["intrinsic_rms_px"] = _intrinsic_rms(result_cams[c], by_cam[c], object_points, model,
+                                                   loss_scale_px, outlier_sigma)
     return CalibrationResult(rig=rig, report=report, residuals_px=residual_all, inlier=inlier,
                              board_poses=prob.board_poses(x))
+
+
+def _intrinsic_rms(cam: Camera, obs: list[Observation], object_points, model: str, loss_scale_px: float,
+                   outlier_sigma: float) -> float:
+    """The camera's reprojection RMS with its intrinsics fitted to its own views alone, each
+    view with its own board pose (no rig): the figure single-camera calibration tools report
+    (e.g. Caliscope's per-camera `error`). Above it, the joint RMS holds what the rig
+    constraint costs, e.g. the board moving between the exposures of free-running cameras."""
+    import cv2
+
+    single = [Observation(0, i, o.ids, o.image_points, o.label) for i, o in enumerate(obs)]
+    prob = _Problem(1, list(range(len(single))), model, single, object_points)
+    base = cam.copy(R=np.eye(3), t=np.zeros(3))
+    poses = {}
+    for i, o in enumerate(single):
+        obj = object_points[o.ids].astype(np.float64)
+        ok, rvec, tvec = cv2.solvePnP(obj, o.image_points.astype(np.float64), cam.K, cam.dist)
+        poses[i] = (cv2.Rodrigues(rvec)[0], tvec.ravel())
+    x = prob.pack([base], poses)
+    everything = np.ones(len(prob.cam), dtype=bool)
+    x, _ = _levenberg_marquardt(prob, x, everything, huber_px=loss_scale_px)
+    err = np.linalg.norm(prob.residuals(x).reshape(-1, 2), axis=1)
+    sigma = np.sqrt(np.median(err ** 2) / (2 * np.log(2)))
+    inlier = err <= max(outlier_sigma * sigma, 0.5)
+    x, _ = _levenberg_marquardt(prob, x, inlier, huber_px=None)
+    err = np.linalg.norm(prob.residuals(x).reshape(-1, 2), axis=1)
+    return float(np.sqrt(np.mean(err[inlier] ** 2)))
 
 
 def _parameter_std(prob: _Problem, info: dict, inlier: np.ndarray) -> np.ndarray:

@@ -95,6 +95,9 @@ def test_caliscope_four_free_running_cameras(tmp_path):
     assert len(spacing) > 50 and abs(square / 0.054 - 1) < 0.005
     reference = {"cam_0": 0.19, "cam_1": 0.469, "cam_2": 0.656, "cam_3": 0.276}  # camera_array.toml `error`
     for cam in rep["cameras"]:
-        print(f"{cam['name']}: joint-fit RMS {cam['rms_px']:.3f} px (Caliscope's own: {reference[cam['name']]} px), "
-              f"{cam['views_used']} views")
+        print(f"{cam['name']}: joint-fit RMS {cam['rms_px']:.3f} px, intrinsic-only {cam['intrinsic_rms_px']:.3f} px "
+              f"(Caliscope's own: {reference[cam['name']]} px), {cam['views_used']} views")
         assert cam["views_used"] >= 20 and cam["rms_px"] < 1.0
+        # each view with its own board pose fits at least as well as the rig-constrained joint fit
+        assert cam["intrinsic_rms_px"] <= cam["rms_px"] + 1e-9
+        assert cam["intrinsic_rms_px"] <= reference[cam["name"]]
