@@ -3,12 +3,12 @@ import bpy
 
 from . import properties
 from ..operators import calibrate_rig, import_take, look_through, reconstruct, track
-from ..operators import products
+from ..operators import fea, products
 from ..panels import calibration_panel, reconstruction_panel, take_panel, tracking_panel
-from ..panels import products_panel
+from ..panels import fea_panel, products_panel
 
 _MODULES = (properties, import_take, look_through, calibrate_rig, reconstruct, track, take_panel, calibration_panel,
-            reconstruction_panel, tracking_panel, products, products_panel)
+            reconstruction_panel, tracking_panel, products, products_panel, fea, fea_panel)
 
 
 def register():

@@ -137,8 +137,33 @@ class ChuteScopeProductsState(bpy.types.PropertyGroup):
                                                            "(0 = automatic: 0.25% of the median skirt diameter)")
 
 
+def _fea_opacity_update(self, context):
+    from .fea_overlay import set_opacity
+
+    set_opacity(self.opacity)
+
+
+class ChuteScopeFEAState(bpy.types.PropertyGroup):
+    status: bpy.props.StringProperty(name="Status", default="not run")
+    message: bpy.props.StringProperty(name="Message")
+    progress: bpy.props.StringProperty(name="Progress")
+    mesh_path: bpy.props.StringProperty(name="FEA Mesh", subtype="FILE_PATH",
+                                        description="FEA canopy: a mesh file (.inp .bdf .vtk .vtu .msh .obj .stl "
+                                                    ".ply, LS-DYNA .k, profile .csv r,z), or a time series "
+                                                    "(a folder of step files or a .pvd)")
+    units: bpy.props.EnumProperty(name="Units", default="m", description="Length unit of the FEA file", items=[
+        ("m", "m", "Metres"), ("mm", "mm", "Millimetres"), ("in", "in", "Inches")])
+    align: bpy.props.EnumProperty(name="Align", default="icp", items=[
+        ("none", "None", "Compare the mesh as given, in the take's world frame"),
+        ("axis", "Axis", "Put the FEA vent on the smoothed vent and its axis on pivot -> vent"),
+        ("icp", "Axis + ICP", "The axis step, then point-to-plane ICP of the measured cloud (scale held)")])
+    opacity: bpy.props.FloatProperty(name="Opacity", default=0.35, min=0.0, max=1.0, subtype="FACTOR",
+                                     update=_fea_opacity_update,
+                                     description="Opacity of the FEA surface (0 clear, 1 opaque)")
+
+
 CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState, ChuteScopeReconstructionState,
-           ChuteScopeTrackingState, ChuteScopeSeriesItem, ChuteScopeProductsState)
+           ChuteScopeTrackingState, ChuteScopeSeriesItem, ChuteScopeProductsState, ChuteScopeFEAState)
 
 
 def register():
@@ -147,9 +172,11 @@ def register():
     bpy.types.Scene.chutescope_reconstruction = bpy.props.PointerProperty(type=ChuteScopeReconstructionState)
     bpy.types.Scene.chutescope_tracking = bpy.props.PointerProperty(type=ChuteScopeTrackingState)
     bpy.types.Scene.chutescope_products = bpy.props.PointerProperty(type=ChuteScopeProductsState)
+    bpy.types.Scene.chutescope_fea = bpy.props.PointerProperty(type=ChuteScopeFEAState)
 
 
 def unregister():
+    del bpy.types.Scene.chutescope_fea
     del bpy.types.Scene.chutescope_products
     del bpy.types.Scene.chutescope_tracking
     del bpy.types.Scene.chutescope_reconstruction
