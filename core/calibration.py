@@ -32,6 +32,7 @@ DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 MIN_VIEWS = 3
 INIT_VIEWS = 25
 MIN_TILT_DEG = 5.0
+VELOCITY_PRIOR = 1e-6   # px² per (rad/s or m/s)²: negligible wherever the data see the motion
 
 
 @dataclass
@@ -43,6 +44,8 @@ class Observation:
     ids: np.ndarray
     image_points: np.ndarray
     label: str = ""   # where it came from, for reports (file, frame)
+    time_s: float | None = None   # exposure time, when known: free-running cameras see a moving board at
+                                  # different instants (board motion model)
 
 
 @dataclass
@@ -82,8 +85,12 @@ def _project(intr: np.ndarray, dist: np.ndarray, Xc: np.ndarray) -> np.ndarray:
 class _Problem:
     """Parameter layout and residuals of the joint fit."""
 
-    def __init__(self, n_cams: int, placements: list[int], model: str, obs: list[Observation], object_points):
+    def __init__(self, n_cams: int, placements: list[int], model: str, obs: list[Observation], object_points,
+                 motion: bool = False):
         self.n_cams = n_cams
+        # board block: pose (6), and with motion its angular and linear velocity (6 more) about
+        # the placement's median exposure time, to first order over the cameras' time offsets
+        self.nb = 12 if motion else 6
         self.free_dist = DISTORTION_MODELS[model]
         self.n_intr = 4 + len(self.free_dist)
         self.placements = placements
@@ -91,7 +98,7 @@ class _Problem:
         self.o_intr = 0
         self.o_extr = self.n_intr * n_cams
         self.o_board = self.o_extr + 6 * (n_cams - 1)
-        self.n_params = self.o_board + 6 * len(placements)
+        self.n_params = self.o_board + self.nb * len(placements)
         self.cam = np.concatenate([np.full(len(o.ids), o.camera) for o in obs])
         self.place = np.concatenate([np.full(len(o.ids), self.place_index[o.placement]) for o in obs])
         self.obj = np.concatenate([object_points[o.ids] for o in obs])
@@ -101,6 +108,15 @@ class _Problem:
         self.obs_cam = np.array([o.camera for o in obs])
         self.obs_place = np.array([self.place_index[o.placement] for o in obs])
         self.fixed_dist = np.zeros((n_cams, 8))
+        ref = {}
+        if motion:
+            by_place = defaultdict(list)
+            for o in obs:
+                if o.time_s is not None:
+                    by_place[o.placement].append(o.time_s)
+            ref = {p: float(np.median(ts)) for p, ts in by_place.items()}
+        self.dt = np.concatenate([np.full(len(o.ids), 0.0 if o.time_s is None or o.placement not in ref
+                                          else o.time_s - ref[o.placement]) for o in obs]) if obs else np.zeros(0)
 
     def pack(self, cams: list[Camera], board_poses: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         x = np.zeros(self.n_params)
@@ -113,7 +129,7 @@ class _Problem:
                 x[o:o + 3] = rodrigues_from_rotation(cam.R)
                 x[o + 3:o + 6] = cam.t
         for p, (R, t) in board_poses.items():
-            o = self.o_board + 6 * self.place_index[p]
+            o = self.o_board + self.nb * self.place_index[p]
             x[o:o + 3] = rodrigues_from_rotation(R)
             x[o + 3:o + 6] = t
         return x
@@ -127,8 +143,14 @@ class _Problem:
             out.append(cam.copy(K=K, dist=dist[c, :model_dist_size].copy(), R=Rc[c], t=tc[c]))
         return out
 
+    def board_velocities(self, x: np.ndarray) -> np.ndarray:
+        """(P, 6) angular (rad/s) and linear (m/s) velocity of each placement's board; zeros
+        without the motion model."""
+        b = x[self.o_board:].reshape(-1, self.nb)
+        return b[:, 6:12] if self.nb == 12 else np.zeros((len(b), 6))
+
     def board_poses(self, x: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        b = x[self.o_board:].reshape(-1, 6)
+        b = x[self.o_board:].reshape(-1, self.nb)
         Rb = _rodrigues_batch(b[:, :3])
         return {p: (Rb[i], b[i, 3:].copy()) for p, i in self.place_index.items()}
 
@@ -148,11 +170,15 @@ class _Problem:
     def residuals(self, x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         intr, dist = self._intrinsics(x)
         Rc, tc = self._extrinsics(x)
-        b = x[self.o_board:].reshape(-1, 6)
+        b = x[self.o_board:].reshape(-1, self.nb)
         Rb = _rodrigues_batch(b[:, :3])
         sel = slice(None) if mask is None else mask
         place, cam, obj = self.place[sel], self.cam[sel], self.obj[sel]
-        Xw = np.einsum("nij,nj->ni", Rb[place], obj) + b[place, 3:]
+        Xb = np.einsum("nij,nj->ni", Rb[place], obj)
+        Xw = Xb + b[place, 3:6]
+        if self.nb == 12:
+            bp = b[place]
+            Xw = Xw + self.dt[sel][:, None] * (np.cross(bp[:, 6:9], Xb) + bp[:, 9:12])
         Xc = np.einsum("nij,nj->ni", Rc[cam], Xw) + tc[cam]
         return (_project(intr[cam], dist[cam], Xc) - self.uv[sel]).ravel()
 
@@ -177,9 +203,10 @@ class _Problem:
         if self.n_cams > 1:
             for j in range(6):
                 J_extr[:, j] = column(self.o_extr + 6 * np.arange(self.n_cams - 1) + j, 1e-7)
-        J_board = np.zeros((n, 6))
-        for j in range(6):
-            J_board[:, j] = column(self.o_board + 6 * np.arange(len(self.placements)) + j, 1e-7)
+        J_board = np.zeros((n, self.nb))
+        for j in range(self.nb):
+            J_board[:, j] = column(self.o_board + self.nb * np.arange(len(self.placements)) + j,
+                                   1e-7 if j < 6 else 1e-4)
         return J_intr, J_extr, J_board
 
     def normal_equations(self, x: np.ndarray, mask: np.ndarray, weights: np.ndarray):
@@ -190,10 +217,11 @@ class _Problem:
         w = np.repeat(weights, 2)
         n_c = self.o_board
         A = np.zeros((n_c, n_c))
-        B = np.zeros((n_c, 6 * len(self.placements)))
-        D = np.zeros((len(self.placements), 6, 6))
+        nb = self.nb
+        B = np.zeros((n_c, nb * len(self.placements)))
+        D = np.zeros((len(self.placements), nb, nb))
         g_c = np.zeros(n_c)
-        g_b = np.zeros((len(self.placements), 6))
+        g_b = np.zeros((len(self.placements), nb))
         # rows of one observation are contiguous (points are stored observation by observation)
         counts = np.bincount(self.obs_of_point[mask], minlength=self.n_obs) * 2
         ends = np.cumsum(counts)
@@ -205,11 +233,22 @@ class _Problem:
             cols = self.camera_columns(c)
             Jc_w = Jc * wk[:, None]
             A[np.ix_(cols, cols)] += Jc_w.T @ Jc
-            B[cols, 6 * p:6 * p + 6] += Jc_w.T @ Jb
+            B[cols, nb * p:nb * p + nb] += Jc_w.T @ Jb
             D[p] += (Jb * wk[:, None]).T @ Jb
             g_c[cols] += Jc_w.T @ rk
             g_b[p] += Jb.T @ (wk * rk)
-        return A, B, D, g_c, g_b, float(np.sum(w * r * r))
+        if nb == 12:
+            # a faint prior holds the velocity of a board seen at one instant only (its columns are zero)
+            v = x[self.o_board:].reshape(-1, nb)[:, 6:]
+            D[:, 6:, 6:] += VELOCITY_PRIOR * np.eye(6)[None]
+            g_b[:, 6:] += VELOCITY_PRIOR * v
+        return A, B, D, g_c, g_b, float(np.sum(w * r * r)) + self.prior_cost(x)
+
+    def prior_cost(self, x: np.ndarray) -> float:
+        if self.nb != 12:
+            return 0.0
+        v = x[self.o_board:].reshape(-1, self.nb)[:, 6:]
+        return VELOCITY_PRIOR * float(np.sum(v * v))
 
     def camera_columns(self, c: int) -> np.ndarray:
         cols = list(range(c * self.n_intr, (c + 1) * self.n_intr))
@@ -219,11 +258,12 @@ class _Problem:
 
     def schur_solve(self, A, B, D, g_c, g_b, lam: float):
         """Solve (H + lam·diag(H)) δ = −g with the board poses eliminated block by block."""
+        nb = self.nb
         A_d = A + lam * np.diag(np.diag(A))
-        D_d = D + lam * np.einsum("nii->ni", D)[:, :, None] * np.eye(6)[None]
-        D_inv = np.linalg.inv(D_d + 1e-18 * np.eye(6)[None])
+        D_d = D + lam * np.einsum("nii->ni", D)[:, :, None] * np.eye(nb)[None]
+        D_inv = np.linalg.inv(D_d + 1e-18 * np.eye(nb)[None])
         P = len(self.placements)
-        Bb = B.reshape(B.shape[0], P, 6)
+        Bb = B.reshape(B.shape[0], P, nb)
         BDinv = np.einsum("cpi,pij->cpj", Bb, D_inv)
         S = A_d - np.einsum("cpj,dpj->cd", BDinv, Bb)
         rhs = -g_c + np.einsum("cpj,pj->c", BDinv, g_b)
@@ -251,7 +291,7 @@ def _levenberg_marquardt(prob: _Problem, x: np.ndarray, mask: np.ndarray, *, hub
         step, _ = prob.schur_solve(A, B, D, g_c, g_b, lam)
         x_new = x + step
         r_new = prob.residuals(x_new, mask)
-        cost_new = float(np.sum(np.repeat(w, 2) * r_new * r_new))
+        cost_new = float(np.sum(np.repeat(w, 2) * r_new * r_new)) + prob.prior_cost(x_new)
         if np.isfinite(cost_new) and cost_new < cost:
             small = (cost - cost_new) < 1e-12 * cost or np.abs(step).max() < 1e-12 * (np.abs(x).max() + 1)
             x = x_new
@@ -357,7 +397,7 @@ def _spanning_tree(n_cams: int, shared: dict[tuple[int, int], list[int]], names:
 # ---- the fit ----------------------------------------------------------------------------
 def calibrate_rig(names: list[str], sizes: list[tuple[int, int]], observations: list[Observation],
                   object_points: np.ndarray, *, model: str = "k1k2p1p2k3", loss_scale_px: float = 1.0,
-                  outlier_sigma: float = 4.0) -> CalibrationResult:
+                  outlier_sigma: float = 4.0, board_motion: bool | None = None) -> CalibrationResult:
     """Jointly calibrate the rig from board observations. Raises InputError when the data cannot
     determine a parameter; softer problems go to report['warnings']."""
     if model not in DISTORTION_MODELS:
@@ -416,7 +456,10 @@ def calibrate_rig(names: list[str], sizes: list[tuple[int, int]], observations: 
         boards[p] = _compose(Rw, tw, *cam_board[best][p])
 
     obs = [o for c in range(n_cams) for o in by_cam[c]]
-    prob = _Problem(n_cams, placements, model, obs, object_points)
+    if board_motion is None:   # with exposure times: when one placement's views were exposed apart
+        board_motion = any(len({o.time_s for o in group}) > 1 for group in _by_placement(obs).values()
+                           if all(o.time_s is not None for o in group))
+    prob = _Problem(n_cams, placements, model, obs, object_points, motion=bool(board_motion))
     x0 = prob.pack(cams, boards)
     everything = np.ones(len(prob.cam), dtype=bool)
 
@@ -437,8 +480,34 @@ def calibrate_rig(names: list[str], sizes: list[tuple[int, int]], observations: 
     for c, entry in enumerate(report["cameras"]):
         entry["intrinsic_rms_px"] = _intrinsic_rms(result_cams[c], by_cam[c], object_points, model,
                                                    loss_scale_px, outlier_sigma)
+    report["board_motion"] = _motion_report(prob, x) if prob.nb == 12 else None
     return CalibrationResult(rig=rig, report=report, residuals_px=residual_all, inlier=inlier,
                              board_poses=prob.board_poses(x))
+
+
+def _by_placement(obs: list[Observation]) -> dict[int, list[Observation]]:
+    groups = defaultdict(list)
+    for o in obs:
+        groups[o.placement].append(o)
+    return groups
+
+
+def _motion_report(prob: _Problem, x: np.ndarray) -> dict:
+    """The board motion model's figures: the spread of exposure times it bridged and the
+    velocities it found (placements seen at more than one instant)."""
+    vel = prob.board_velocities(x)
+    spread = np.zeros(len(prob.placements))
+    for p, i in prob.place_index.items():
+        d = prob.dt[prob.place == i]
+        spread[i] = float(d.max() - d.min()) if len(d) else 0.0
+    moving = spread > 0
+    speed = np.linalg.norm(vel[:, 3:], axis=1)[moving]
+    rate = np.degrees(np.linalg.norm(vel[:, :3], axis=1))[moving]
+    return {"placements_with_time_spread": int(moving.sum()),
+            "max_time_spread_s": float(spread.max()) if len(spread) else 0.0,
+            "median_speed_m_s": float(np.median(speed)) if len(speed) else 0.0,
+            "max_speed_m_s": float(speed.max()) if len(speed) else 0.0,
+            "median_rate_deg_s": float(np.median(rate)) if len(rate) else 0.0}
 
 
 def _intrinsic_rms(cam: Camera, obs: list[Observation], object_points, model: str, loss_scale_px: float,
@@ -473,7 +542,7 @@ def _parameter_std(prob: _Problem, info: dict, inlier: np.ndarray) -> np.ndarray
     complement), scaled by the residual variance."""
     A, B, D = info["normal_equations"]
     dof = max(1, 2 * int(inlier.sum()) - prob.n_params)
-    _, S = prob.schur_solve(A, B, D, np.zeros(A.shape[0]), np.zeros((len(D), 6)), 0.0)
+    _, S = prob.schur_solve(A, B, D, np.zeros(A.shape[0]), np.zeros((len(D), prob.nb)), 0.0)
     try:
         cov = np.linalg.inv(S) * (info["cost"] / dof)
     except np.linalg.LinAlgError:

@@ -114,14 +114,17 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
     detections = detect_in_sources(board, {n: str(p) for n, p in sources.items()}, every, workers, progress)
 
     object_points = board.object_points()
+    # exposure times of free-running cameras: the joint fit models the board's motion between them
+    times = {n: read_timestamps(timestamps[n], n) for n in names} if timestamps else {}
     observations, rejected = [], {n: {} for n in names}
     for c, name in enumerate(names):
         for i, (ids, pts, reason) in sorted(detections[name].items()):
             if ids is None:
                 rejected[name][reason] = rejected[name].get(reason, 0) + 1
                 continue
+            t = float(times[name][i]) if name in times and i < len(times[name]) else None
             observations.append(Observation(c, placement[(name, i)], np.array(ids), np.array(pts),
-                                            label=f"{opened[name].describe(i)} frame {i}"))
+                                            label=f"{opened[name].describe(i)} frame {i}", time_s=t))
     result = calibrate_rig(names, sizes, observations, object_points, model=model)
     report = result.report
     report["board"] = {"file": str(board_path), "type": board.type, "columns": board.columns, "rows": board.rows,
