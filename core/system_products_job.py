@@ -30,13 +30,14 @@ import json
 import math
 import time
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .csv_table import write_csv
 from .errors import InputError
+from .options import check_option_keys
 from .swing import dominant_frequency
 from .system_motion import (angle_of_attack_deg, angle_rms_deg, groundspeed, image_swing_deg, mean_wind,
                             principal_swing, read_wind_profile, system_geometry, wind_at)
@@ -62,12 +63,7 @@ class SystemProductsConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "SystemProductsConfig":
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(f"unknown system product options: {', '.join(unknown)}",
-                             fix=f"use some of: {', '.join(sorted(known))}")
+        d = check_option_keys(cls, d, "system product")
         return cls(**d)
 
 

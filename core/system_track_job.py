@@ -26,12 +26,13 @@ import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
+from .options import check_option_keys
 from .take import Take, load_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
 from .track_triangulation import OK, frame_status_text
@@ -55,12 +56,7 @@ class SystemTrackConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "SystemTrackConfig":
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(f"unknown tracking options: {', '.join(unknown)}",
-                             fix=f"use some of: {', '.join(sorted(known))}")
+        d = check_option_keys(cls, d, "tracking")
         return cls(**d)
 
 

@@ -24,13 +24,14 @@ import json
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .camera import Rig
 from .errors import InputError
+from .options import check_option_keys
 from .take import Take, load_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
 from .track_triangulation import OK, frame_status_text, triangulate_track
@@ -63,12 +64,7 @@ class TrackConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackConfig":
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(f"unknown tracking options: {', '.join(unknown)}",
-                             fix=f"use some of: {', '.join(sorted(known))}")
+        d = check_option_keys(cls, d, "tracking")
         return cls(**d)
 
 

@@ -40,12 +40,13 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .errors import InputError
+from .options import check_option_keys
 
 # statuses, per body and frame
 OK = "ok"
@@ -103,12 +104,7 @@ class ScoringConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "ScoringConfig":
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(f"unknown two-object scoring options: {', '.join(unknown)}",
-                             fix=f"use some of: {', '.join(sorted(known))}")
+        d = check_option_keys(cls, d, "two-object scoring")
         if "size_ratio" in d:
             ratio = d["size_ratio"]
             if not (isinstance(ratio, (list, tuple)) and len(ratio) == 2 and 0 < ratio[0] < ratio[1]):
