@@ -106,48 +106,6 @@ def track_config(state) -> dict:
     return config
 
 
-class CHUTESCOPE_OT_track_vent(TakeOperator, ModalJobOperator, bpy.types.Operator):
-    """Track the vent hole in every camera, triangulate it, and show it as animated empties"""
-
-    bl_idname = "chutescope.track_vent"
-    bl_label = "Track Vent"
-    bl_options = {"REGISTER"}
-    job_label = "tracking the vent"
-    redraw_view3d = True
-
-    def job_state(self, context):
-        return context.scene.chutescope_tracking
-
-    def execute(self, context):
-        state = context.scene.chutescope_tracking
-        try:
-            take = scene_take(context.scene)
-        except ChuteScopeError as exc:
-            return fail(self, state, str(exc))
-        start = state.start_frame if state.start_frame >= 0 else None
-        config = track_config(state)
-        try:
-            config["hints"], start = clip_hints(context.scene, take, start)
-        except ChuteScopeError as exc:
-            return fail(self, state, str(exc))
-        self._tracker = JobProgress()
-        job = Job(_track_job, str(take.file), start, config, self._tracker)
-        state.status, state.message, state.progress = "running", "", ""
-        return self.start_job(context, job)
-
-    def finish_job(self, context, job):
-        state = context.scene.chutescope_tracking
-        state.progress = ""
-        failed = job_failed(self, state, job, "Track Vent")
-        if failed is not None:
-            return failed
-        try:
-            take = scene_take(context.scene)
-        except ChuteScopeError as exc:
-            return fail(self, state, str(exc))
-        return import_tracks(self, context, take)
-
-
 def _system_job(take_file, start, max_reproj_px, tracker, progress=None):
     from ..core.system_track_job import SystemTrackConfig, run_system_tracking
     from ..core.take import load_take
@@ -174,7 +132,7 @@ class _TrackingJob(TakeOperator, ModalJobOperator):
     def job_state(self, context):
         return context.scene.chutescope_tracking
 
-    def make_job(self, take, state):
+    def make_job(self, context, take, state):
         raise NotImplementedError
 
     def execute(self, context):
@@ -182,7 +140,7 @@ class _TrackingJob(TakeOperator, ModalJobOperator):
         try:
             take = scene_take(context.scene)
             self._tracker = JobProgress()
-            job = self.make_job(take, state)
+            job = self.make_job(context, take, state)
         except ChuteScopeError as exc:
             return fail(self, state, str(exc))
         state.status, state.message, state.progress = "running", "", ""
@@ -201,6 +159,20 @@ class _TrackingJob(TakeOperator, ModalJobOperator):
         return import_tracks(self, context, take)
 
 
+class CHUTESCOPE_OT_track_vent(_TrackingJob, bpy.types.Operator):
+    """Track the vent hole in every camera, triangulate it, and show it as animated empties"""
+
+    bl_idname = "chutescope.track_vent"
+    bl_label = "Track Vent"
+    job_label = "tracking the vent"
+
+    def make_job(self, context, take, state):
+        start = state.start_frame if state.start_frame >= 0 else None
+        config = track_config(state)
+        config["hints"], start = clip_hints(context.scene, take, start)
+        return Job(_track_job, str(take.file), start, config, self._tracker)
+
+
 class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     """Find and track the canopy and the payload in every ground (gimbal) camera, triangulate them
     into east-north-up positions, and show them as animated empties"""
@@ -209,7 +181,7 @@ class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     bl_label = "Track Canopy and Payload"
     job_label = "tracking canopy and payload"
 
-    def make_job(self, take, state):
+    def make_job(self, context, take, state):
         start = state.start_frame if state.start_frame >= 0 else None
         # the panel's gate is the vent's (1 px default); ground cameras' pointing noise needs more
         return Job(_system_job, str(take.file), start, max(float(state.max_reproj_px), 3.0), self._tracker)
@@ -232,7 +204,7 @@ class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
             return False
         return True
 
-    def make_job(self, take, state):
+    def make_job(self, context, take, state):
         return Job(_relative_job, str(take.file), self._tracker)
 
 
