@@ -64,6 +64,7 @@ from ..camera import Camera, Rig
 from ..errors import InputError
 from ..rotation import rodrigues_from_rotation, rot_z, rotation_from_rodrigues
 from ..staged_output import check_new_folder, write_folder
+from .truth_files import write_csv
 from . import uplook
 
 TRUTH_FORMAT = "chutescope-calibration-truth/1"
@@ -625,9 +626,9 @@ def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noi
         rv = rodrigues_from_rotation(R)
         pose_rows.append([str(pl.index), *(f"{v:.12f}" for v in rv), *(f"{v:.9f}" for v in t),
                           f"{pl.distance_m:.6f}", f"{pl.tilt_deg:.6f}", f"{pl.roll_deg:.6f}", pl.reference])
-    uplook._write_csv(root / "board_poses.csv",
+    write_csv(root / "board_poses.csv",
                       "placement,rx,ry,rz,tx,ty,tz,distance_m,tilt_deg,roll_deg,reference_camera", pose_rows)
-    uplook._write_csv(root / "visible.csv", "placement,camera,n_points_in_view",
+    write_csv(root / "visible.csv", "placement,camera,n_points_in_view",
                       ([str(pl.index), n, str(visible[(pl.index, n)])] for pl in placements for n in names))
     tilts = np.array([pl.tilt_deg for pl in placements])
     dists = np.array([pl.distance_m for pl in placements])

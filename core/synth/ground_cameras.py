@@ -58,6 +58,7 @@ from ..errors import InputError
 from ..gimbal import GimbalHistory, camera_pointed, pointing_rotation, write_gimbal_csv
 from ..staged_output import check_new_folder, write_folder
 from ..take import FORMAT, TAKE_FILE
+from .truth_files import write_csv as _write_csv, write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
 
@@ -962,14 +963,3 @@ def _write_png(path: Path, img: np.ndarray) -> None:
         raise InputError("cannot write the image", path=path, fix="check the disk space and permissions")
 
 
-def _write_csv(path: Path, header: str, rows) -> None:
-    with open(path, "w", newline="") as fh:
-        fh.write(header + "\n")
-        for r in rows:
-            fh.write(",".join(r) + "\n")
-
-
-def _write_toml(path: Path, data: dict) -> None:
-    import tomli_w
-
-    path.write_text(tomli_w.dumps(data), encoding="utf-8")

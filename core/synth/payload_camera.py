@@ -49,6 +49,7 @@ from ..camera import Camera, Rig
 from ..errors import InputError
 from ..staged_output import check_new_folder, write_folder
 from ..take import FORMAT, TAKE_FILE
+from .truth_files import write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
 TRUTH_KIND = "payload_camera"
@@ -689,7 +690,3 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, glare, occlus
     })
 
 
-def _write_toml(path: Path, data: dict) -> None:
-    import tomli_w
-
-    path.write_text(tomli_w.dumps(data), encoding="utf-8")

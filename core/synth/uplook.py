@@ -44,6 +44,7 @@ from ..rotation import rot_x, rot_y, rot_z, rotation_from_rodrigues
 from ..staged_output import check_new_folder, write_folder
 from ..take import FORMAT, TAKE_FILE
 from . import dgb_canopy as dgb
+from .truth_files import write_csv as _write_csv, write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
 CAMERA_NAMES = ("cam1", "cam2", "cam3")
@@ -537,19 +538,6 @@ def _write_png(path: Path, img: np.ndarray) -> None:
 
     if not cv2.imwrite(str(path), img):
         raise InputError("cannot write the image", path=path, fix="check the disk space and permissions")
-
-
-def _write_csv(path: Path, header: str, rows) -> None:
-    with open(path, "w", newline="") as fh:
-        fh.write(header + "\n")
-        for r in rows:
-            fh.write(",".join(r) + "\n")
-
-
-def _write_toml(path: Path, data: dict) -> None:
-    import tomli_w
-
-    path.write_text(tomli_w.dumps(data), encoding="utf-8")
 
 
 def _write_ply(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
