@@ -28,8 +28,8 @@ import bpy
 import numpy as np
 
 from .animation import _INTERPOLATION, _fresh_action, _key_channel, fcurve_of
-from .geometry_nodes import (attribute_material, geometry_node_group, group_input, input_identifiers,
-                             named_attribute, trailing_frames_selection)
+from .geometry_nodes import (attribute_material, colour_points_and_output, geometry_node_group, group_input,
+                             input_identifiers, named_attribute, trailing_frames_selection)
 
 COLLECTION_NAME = "ChuteScope FEA"
 MESH_ROLE = "fea_mesh"
@@ -179,24 +179,8 @@ def distance_node_group() -> bpy.types.NodeTree:
     links.new(keep, to_points.inputs["Selection"])
     links.new(gin.outputs["Point Radius"], to_points.inputs["Radius"])
     distance = named_attribute(nodes, DISTANCE_ATTRIBUTE, "FLOAT", (-250, -250))
-    normalise = nodes.new("ShaderNodeMapRange")
-    normalise.data_type = "FLOAT"
-    normalise.clamp = True
-    normalise.location = (250, -250)
-    links.new(distance.outputs["Attribute"], normalise.inputs["Value"])
-    links.new(gin.outputs["Color Min"], normalise.inputs["From Min"])
-    links.new(gin.outputs["Color Max"], normalise.inputs["From Max"])
-    store = nodes.new("GeometryNodeStoreNamedAttribute")
-    store.data_type, store.domain = "FLOAT", "POINT"
-    store.inputs["Name"].default_value = COLOR_ATTRIBUTE
-    store.location = (450, 100)
-    links.new(to_points.outputs["Points"], store.inputs["Geometry"])
-    links.new(normalise.outputs["Result"], store.inputs["Value"])
-    set_material = nodes.new("GeometryNodeSetMaterial")
-    set_material.inputs["Material"].default_value = distance_material()
-    set_material.location = (680, 100)
-    links.new(store.outputs["Geometry"], set_material.inputs["Geometry"])
-    links.new(set_material.outputs["Geometry"], gout.inputs[0])
+    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], distance.outputs["Attribute"],
+                             COLOR_ATTRIBUTE, distance_material())
     ng["chutescope_version"] = NODE_GROUP_VERSION
     return ng
 

@@ -128,3 +128,27 @@ def attribute_material(name: str, attribute: str, version: int, solid_colour, *,
     mat.diffuse_color = solid_colour  # solid view
     mat["chutescope_version"] = version
     return mat
+
+
+def colour_points_and_output(nodes, links, gin, gout, points_socket, value_socket, colour_attribute: str, material):
+    """The tail of a coloured point display: value normalised to 0..1 between the group's
+    Color Min and Color Max inputs, stored on the points as `colour_attribute` (which the
+    material's ramp reads), the material set, and the points sent to the group output."""
+    normalise = nodes.new("ShaderNodeMapRange")
+    normalise.data_type = "FLOAT"
+    normalise.clamp = True
+    normalise.location = (250, -250)
+    links.new(value_socket, normalise.inputs["Value"])
+    links.new(gin.outputs["Color Min"], normalise.inputs["From Min"])
+    links.new(gin.outputs["Color Max"], normalise.inputs["From Max"])
+    store = nodes.new("GeometryNodeStoreNamedAttribute")
+    store.data_type, store.domain = "FLOAT", "POINT"
+    store.inputs["Name"].default_value = colour_attribute
+    store.location = (450, 100)
+    links.new(points_socket, store.inputs["Geometry"])
+    links.new(normalise.outputs["Result"], store.inputs["Value"])
+    set_material = nodes.new("GeometryNodeSetMaterial")
+    set_material.inputs["Material"].default_value = material
+    set_material.location = (680, 100)
+    links.new(store.outputs["Geometry"], set_material.inputs["Geometry"])
+    links.new(set_material.outputs["Geometry"], gout.inputs[0])

@@ -31,8 +31,8 @@ import numpy as np
 
 from ..core.cloud_store import KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 from ..core.errors import InputError
-from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, geometry_node_group, group_input,
-                             input_identifiers, named_attribute, trailing_frames_selection)
+from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, colour_points_and_output, geometry_node_group,
+                             group_input, input_identifiers, named_attribute, trailing_frames_selection)
 
 SCENE_FRAME_OFFSET = 0  # scene frame of take frame set 0 (scene_builder.build_take_scene: frame_start = 0)
 NODE_GROUP_NAME = "ChuteScope Animated Cloud"
@@ -107,25 +107,8 @@ def cloud_node_group() -> bpy.types.NodeTree:
     for index, attribute, _label, _unit in COLOR_BY.values():
         node = named_attribute(nodes, attribute, "FLOAT", (-250, -200 - 120 * index))
         links.new(node.outputs["Attribute"], switch.inputs[index + 1])
-    normalise = nodes.new("ShaderNodeMapRange")
-    normalise.data_type = "FLOAT"
-    normalise.clamp = True
-    normalise.location = (250, -250)
-    links.new(switch.outputs[0], normalise.inputs["Value"])
-    links.new(gin.outputs["Color Min"], normalise.inputs["From Min"])
-    links.new(gin.outputs["Color Max"], normalise.inputs["From Max"])
-    store = nodes.new("GeometryNodeStoreNamedAttribute")
-    store.data_type, store.domain = "FLOAT", "POINT"
-    store.inputs["Name"].default_value = COLOR_ATTRIBUTE
-    store.location = (450, 100)
-    links.new(to_points.outputs["Points"], store.inputs["Geometry"])
-    links.new(normalise.outputs["Result"], store.inputs["Value"])
-
-    set_material = nodes.new("GeometryNodeSetMaterial")
-    set_material.inputs["Material"].default_value = cloud_material()
-    set_material.location = (680, 100)
-    links.new(store.outputs["Geometry"], set_material.inputs["Geometry"])
-    links.new(set_material.outputs["Geometry"], gout.inputs[0])
+    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], switch.outputs[0], COLOR_ATTRIBUTE,
+                             cloud_material())
     ng["chutescope_version"] = NODE_GROUP_VERSION
     return ng
 
