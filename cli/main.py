@@ -410,13 +410,19 @@ def cmd_fea(args) -> int:
     take = load_take(args.take)
     frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
     s = run_fea(take.file.parent, args.mesh, units=args.units, align=args.align, frames=frames,
-                pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None)
+                pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None, pool=args.pool, axial=args.axial,
+                align_kind=args.align_points)
     w = s["window"]
     print(f"FEA {Path(args.mesh).name} ({args.units}), align {args.align}: {len(s['frames'])} frame sets"
           + (f", {len(s['failed'])} failed" if s["failed"] else ""))
     print(f"  signed distance of the triplet points (positive outward): mean {w['mean_signed_m']:+.4f} m, "
           f"std {w['std_m']:.4f}, RMS {w['rms_m']:.4f}, p05 {w['p05_m']:+.4f}, p50 {w['p50_m']:+.4f}, "
           f"p95 {w['p95_m']:+.4f} m over {w['n_points']} points")
+    fit = (s.get("window_fit") or {}).get("fitted", {})
+    if "offset" in fit:
+        o = fit["offset"]
+        print(f"  fitted normal offset of the measured surface from the FEA surface (positive outward): {o['value']:+.4f} m "
+              f"± {o['sigma']:.4f} (the robust, weighted reading; per frame in fit.csv)")
     for key, value in s["extent_differences_median"].items():
         print(f"  {key.replace('_', ' ')}: {value:+.3f}")
     for k, why in s["failed"].items():
@@ -816,9 +822,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     fea = sub.add_parser("fea", help="align an FEA canopy mesh to the measured clouds and compare",
                          description="Reads an FEA canopy (meshio formats, LS-DYNA decks, CSV r,z profiles), aligns "
-                                     "it to each frame set's triplet cloud (vent and canopy axis, then point-to-plane "
-                                     "ICP, scale held) and writes TAKE/analysis/fea/comparison.csv, alignment.json and "
-                                     "histogram.png. Not built yet: the Blender overlay, scaled alignment, time series.")
+                                     "it to each frame set's triplet cloud (vent and canopy axis, then a weighted, "
+                                     "robust fit along the lines of sight pooled over neighbouring frame sets, scale "
+                                     "held) and writes TAKE/analysis/fea/comparison.csv, fit.csv, alignment.json and "
+                                     "histogram.png. Not built yet: scaled alignment.")
     fea.add_argument("take", help="take folder or take.toml")
     fea.add_argument("--mesh", required=True, help="the FEA canopy file")
     fea.add_argument("--units", default="m", choices=["mm", "m", "in"], help="units of the mesh (default m)")
@@ -826,6 +833,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="none: the world frame as given; axis: vent and axis; icp: axis then ICP (default)")
     fea.add_argument("--frames", help="A:B[:STEP] frame sets (default: every frame set with a cloud)")
     fea.add_argument("--pivot", metavar="X,Y,Z", help="the canopy axis runs pivot -> vent (default: the tracking's pivot)")
+    fea.add_argument("--pool", type=int, default=5, help="icp: frame sets on each side that share one fit (default 5)")
+    fea.add_argument("--axial", default="fit", choices=["fit", "vent", "skirt"],
+                     help="icp: the axial position fitted (default), or held at the vent or the skirt")
+    fea.add_argument("--align-points", default=None, choices=["triplet", "pairwise", "both"],
+                     help="icp: the points the alignment fits (default: the compared triplet points)")
     fea.set_defaults(func=cmd_fea)
 
     bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help; bench cpd --help; "

@@ -1,26 +1,41 @@
 """`chutescope fea TAKE --mesh FILE`: the measured canopy against an FEA canopy surface.
 
     run_fea(take, mesh_path, *, units="m", align="icp", frames=None, window=None,
-            kind="triplet", pivot=None, fea_axis=None, fea_vent=None) -> summary dict
+            kind="triplet", pivot=None, fea_axis=None, fea_vent=None, pool=POOL,
+            hold="auto", axial="fit", twist="auto", align_kind=None) -> summary dict
+    align_frames(clouds, vents, pivot, meshes, ...) -> (per-frame alignments, failed, window fit)
 
 Reads the mesh (core/fea_mesh.py), and per frame set with a cloud (TAKE/analysis/clouds):
-aligns the FEA surface to that frame's measured points (core/fea_align.py; "none": the mesh
-as given, in the take's world frame; "axis": its vent and axis onto the smoothed vent and the
-canopy axis pivot -> vent of TAKE/analysis/tracks/vent.csv; "icp": axis, then point-to-plane
-ICP, scale held) and takes the signed distance of every measured point to it (positive on the
+aligns the FEA surface to the measured points (core/fea_align.py; "none": the mesh as given, in
+the take's world frame; "axis": its vent and axis onto the smoothed vent and the canopy axis
+pivot -> vent of TAKE/analysis/tracks/vent.csv; "icp": axis, then the weighted robust surface
+fit, scale held) and takes the signed distance of every measured point to it (positive on the
 side the FEA normals point to: outward, away from the cameras, for a canopy). The pivot is
-`pivot`, else vent_summary.json's tilt_pivot, else the world origin (camera 1); ICP corrects
-an approximate axis.
+`pivot`, else vent_summary.json's tilt_pivot, else the world origin (camera 1).
+
+The surface fit ("icp") of frame set k pools the frame sets within +-pool of it that have a
+cloud and a smoothed vent (each with its own axis step; fea_align.align_window) and weights
+each point by its triangulation covariance: from the rig the clouds were reconstructed with
+(reconstruct_run.json's rig, else the take's calibration) and each point's cameras and
+reprojection residual (fea_align.cloud_covariances); without a rig (a hand-built take), by
+the line of sight and triangulation angle (fea_align.line_of_sight_covariances). hold / axial /
+twist choose the fitted degrees of freedom (fea_align.fit_surface); align_kind the cloud the
+fit uses ("triplet", "pairwise" or "both"; default: `kind`, the compared cloud).
 
 Writes TAKE/analysis/fea/:
-    comparison.csv   frame,n_points,mean_signed_m,std_m,rms_m,p05_m,p50_m,p95_m
+    comparison.csv   frame,n_points,mean_signed_m,std_m,rms_m,p05_m,p50_m,p95_m (all compared points)
     alignment.json   per frame: the transform (FEA -> world, 4x4), each step's residual and
-                     change; the mesh file, units, frames used, window statistics, and the
+                     change, and the fit (fitted / held DOFs with sigma, weighted robust mean
+                     signed distance, inliers); the mesh file, units, options, frames used, window
+                     statistics, the pooled fit over all compared frames ("window_fit"), and the
                      FEA - measured differences of diameter, depth and projected area
+    fit.csv          frame,n_fit_points,n_inliers,offset_m,offset_sigma_m,weighted_mean_signed_m,
+                     weighted_mean_sigma_m,axial_m,axial_sigma_m,twist_deg,twist_sigma_deg,dofs_fitted
+                     (align icp only)
     histogram.png    signed distances of the window
-A frame the alignment refuses (mesh far from the cloud) stops the run with InputError when
-it is the only one; otherwise it is listed in alignment.json["failed"] and left out.
-`window` = (first, last) frame set (inclusive) restricts the frames; `frames` lists them.
+A frame the alignment refuses (mesh far from the cloud, fit not determined) stops the run with
+InputError when it is the only one; otherwise it is listed in alignment.json["failed"] and left
+out. `window` = (first, last) frame set (inclusive) restricts the frames; `frames` lists them.
 """
 from __future__ import annotations
 
@@ -33,13 +48,18 @@ import numpy as np
 
 from .cloud_store import finished_frames, frame_file, read_frame_clouds
 from .errors import InputError
-from .fea_align import align_mesh
+from .fea_align import (FitFrame, _brief, _change, _check_near, _start, align_mesh, align_window,
+                        cloud_covariances, line_of_sight_covariances, residuals)
 from .fea_compare import (STAT_COLUMNS, SurfaceQuery, canopy_extent, distance_histogram, distance_stats,
                           transform_points)
 from .fea_mesh import read_fea_mesh
 from .track_job import read_vent_track
 
 COLUMNS = ("frame",) + STAT_COLUMNS
+FIT_COLUMNS = ("frame", "n_fit_points", "n_inliers", "offset_m", "offset_sigma_m", "weighted_mean_signed_m",
+               "weighted_mean_sigma_m", "axial_m", "axial_sigma_m", "twist_deg", "twist_sigma_deg", "dofs_fitted")
+POOL = 5                  # frame sets either side pooled into each frame's surface fit
+ALIGN_KINDS = ("triplet", "pairwise", "both")
 
 
 def _root(take) -> Path:
@@ -69,14 +89,157 @@ def _histogram_png(path: Path, d: np.ndarray, title: str) -> None:
     fig.savefig(path)
 
 
+def reconstruction_rig(root: Path):
+    """(rig in the take's camera order, its file) the clouds were triangulated with, or
+    (None, why) when it cannot be had (no take.toml, no calibration)."""
+    from .rig_io import load_rig
+    from .camera import Rig
+    from .take import load_take
+
+    try:
+        take = load_take(root)
+    except (InputError, OSError) as e:
+        return None, f"no take.toml ({getattr(e, 'what', e)})"
+    run = root / "analysis" / "reconstruct_run.json"
+    path, fmt, units = take.calibration, take.calibration_format, take.calibration_units
+    try:
+        if run.is_file():
+            rig_file = json.loads(run.read_text()).get("rig")
+            if rig_file and Path(rig_file).is_file() and Path(rig_file).resolve() != Path(path).resolve():
+                path, fmt, units = Path(rig_file), "anipose", "m"     # the pose-corrected rig
+        rig = load_rig(path, format=fmt, units=units)
+        return Rig([rig[n] for n in take.camera_names], source=str(path)), str(path)
+    except (InputError, OSError, KeyError, ValueError) as e:
+        return None, f"calibration not readable ({getattr(e, 'what', e)})"
+
+
+def _points_and_covariances(fc, kinds, rig):
+    xyz, cov = [], []
+    for kind in kinds:
+        c = fc.clouds[kind]
+        ok = np.all(np.isfinite(c.xyz), axis=1)
+        c = c.subset(ok)
+        if len(c) == 0:
+            continue
+        xyz.append(c.xyz)
+        if rig is not None:
+            cov.append(cloud_covariances(c.xyz, c.cameras, c.reproj_px, rig))
+        else:
+            cov.append(line_of_sight_covariances(c.xyz, c.reproj_px, c.angle_deg))
+    if not xyz:
+        return np.zeros((0, 3)), np.zeros((0, 3, 3))
+    return np.concatenate(xyz), np.concatenate(cov)
+
+
+def _fit_row(k, fit: dict) -> list:
+    f, fr = fit.get("fitted", {}), fit.get("frame", {})
+    def val(name, deg=False):
+        x = f.get(name, fit.get("held", {}).get(name, {})).get("value")
+        return None if x is None else (np.degrees(x) if deg else x)
+    def sig(name, deg=False):
+        x = f.get(name, {}).get("sigma")
+        return None if x is None else (np.degrees(x) if deg else x)
+    return [k, fr.get("n_points"), fr.get("n_inliers"), _num(val("offset")), _num(sig("offset")),
+            _num(fr.get("weighted_mean_signed_m")), _num(fr.get("weighted_mean_sigma_m")),
+            _num(val("axial")), _num(sig("axial")), _num(val("twist", True)), _num(sig("twist", True)),
+            " ".join(fit.get("dofs_fitted", []))]
+
+
+def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=None, align: str = "icp",
+                 pool: int = POOL, hold="auto", axial: str = "fit", twist: str = "auto", fea_axis=None,
+                 fea_vent=None, window_fit: bool = True, targets=None, path=None, progress=None):
+    """(alignments {frame: Alignment}, failed {frame: why}, window fit info or None).
+
+    points: {frame: (xyz (n, 3) world, covariances (n, 3, 3) or None)} the points each frame's
+    alignment uses; vents: {frame: smoothed vent} (None for align "none"); pivot: the axis pivot;
+    meshes: the FEA surface(s), mesh_of(frame) -> index (default 0). For "icp" each frame's
+    surface fit pools the frames within +-pool (fea_align.align_window); the window fit pools all
+    aligned frames. targets: the frames to align (default all; the others only pool)."""
+    mesh_of = mesh_of or (lambda k: 0)
+    piv = np.asarray(pivot, float)
+    alignments, failed, starts = {}, {}, {}
+    for k in sorted(points):
+        xyz, _ = points[k]
+        mesh = meshes[mesh_of(k)]
+        vent = axis = None
+        if align != "none":
+            v = vents.get(k) if vents is not None else None
+            if v is None or not np.all(np.isfinite(v)):
+                failed[k] = "no smoothed vent position"
+                continue
+            vent, axis = np.asarray(v, float), np.asarray(v, float) - piv
+        if len(xyz) == 0:
+            failed[k] = "no measured points"
+            continue
+        try:
+            if align == "icp":
+                out, T = _start(mesh, xyz, "icp", vent, axis, fea_axis, fea_vent, None, path)
+                starts[k] = (out, T)
+            else:
+                alignments[k] = align_mesh(mesh, xyz, mode=align, vent_w=vent, axis_w=axis, fea_axis=fea_axis,
+                                           fea_vent=fea_vent, path=path)
+        except InputError as e:
+            failed[k] = e.what
+    if align != "icp":
+        return alignments, failed, None
+    keys = sorted(starts)
+    wanted = keys if targets is None else [k for k in keys if k in set(targets)]
+
+    def fit_frames(ks):
+        return [FitFrame(points=points[j][0], covariances=points[j][1], T_init=starts[j][1], frame=j,
+                         mesh=mesh_of(j)) for j in ks]
+
+    any_start = next(iter(starts.values()))[0] if starts else None
+    for i, k in enumerate(wanted):
+        out, T_axis = starts[k]
+        ks = [j for j in keys if abs(j - k) <= pool]
+        try:
+            transforms, info = align_window(meshes, fit_frames(ks), fea_axis=out.fea_axis, fea_vent=out.fea_vent,
+                                            hold=hold, axial=axial, twist=twist, ref_frame=k, path=path)
+            T = transforms[k]
+            xyz = points[k][0]
+            res = residuals(xyz, meshes[mesh_of(k)], T)
+            _check_near(res, out.fea_diameter_m, "ICP", path)
+        except InputError as e:
+            failed[k] = e.what
+            continue
+        fit = {**_brief(info), "frame": next(p for p in info["per_frame"] if p["frame"] == k),
+               "pooled_frames": ks}
+        out.steps.append({"step": "icp", "transform": T.tolist(), "residual": res,
+                          "change": _change(T_axis, T, out.fea_vent), "fit": fit})
+        out.fit = fit
+        out.transform = T
+        alignments[k] = out
+        if progress:
+            progress(i + 1, len(wanted), k)
+    wfit = None
+    done = sorted(alignments)
+    if window_fit and len(done) > 1 and any_start is not None:
+        try:
+            transforms, info = align_window(meshes, fit_frames(done), fea_axis=any_start.fea_axis,
+                                            fea_vent=any_start.fea_vent, hold=hold, axial=axial, twist=twist,
+                                            path=path)
+            wfit = {**_brief(info), "per_frame": info["per_frame"],
+                    "transforms": {str(k): T.tolist() for k, T in transforms.items()}}
+        except InputError as e:
+            wfit = {"failed": e.what}
+    return alignments, failed, wfit
+
+
 def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=None, window=None,
-            kind: str = "triplet", pivot=None, fea_axis=None, fea_vent=None, progress=None) -> dict:
+            kind: str = "triplet", pivot=None, fea_axis=None, fea_vent=None, progress=None, pool: int = POOL,
+            hold="auto", axial: str = "fit", twist: str = "auto", align_kind: str | None = None) -> dict:
     t_start = time.time()
     root = _root(take)
     analysis = root / "analysis"
     clouds_dir = analysis / "clouds"
     if align not in ("none", "axis", "icp"):
         raise InputError(f"unknown --align {align!r}", fix="choose none, axis or icp")
+    align_kind = kind if align_kind is None else align_kind
+    if align_kind not in ALIGN_KINDS:
+        raise InputError(f"unknown cloud {align_kind!r} for the alignment", fix="choose " + ", ".join(ALIGN_KINDS))
+    if isinstance(pool, bool) or not isinstance(pool, (int, np.integer)) or pool < 0:
+        raise InputError(f"pool = {pool!r} must be a whole number of frame sets >= 0", fix="give e.g. 5")
     mesh = read_fea_mesh(mesh_path, units=units)
     done = set(finished_frames(clouds_dir)) if clouds_dir.is_dir() else set()
     if not done:
@@ -96,27 +259,30 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
         raise InputError("--align axis/icp needs the vent track", path=analysis / "tracks" / "vent.csv",
                          fix=f"run `bin/chutescope track {root} --target vent`, or use --align none")
     piv = np.asarray(pivot if pivot is not None else (track_pivot if track_pivot is not None else [0, 0, 0]), float)
+    rig, rig_source = reconstruction_rig(root) if align == "icp" else (None, "not used")
+    fit_kinds = ("triplet", "pairwise") if align_kind == "both" else (align_kind,)
 
-    rows, per_frame, failed, pooled = [], {}, {}, []
-    extents = []
-    for i, k in enumerate(use):
-        xyz = read_frame_clouds(frame_file(clouds_dir, k)).clouds[kind].xyz
-        xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
-        vent = axis = None
-        if align != "none":
-            v = vents.get(k)
-            if v is None or not np.all(np.isfinite(v)):
-                failed[k] = "no smoothed vent position"
-                continue
-            vent, axis = np.asarray(v, float), np.asarray(v, float) - piv
-        try:
-            al = align_mesh(mesh, xyz, mode=align, vent_w=vent, axis_w=axis, fea_axis=fea_axis,
-                            fea_vent=fea_vent, path=mesh_path)
-        except InputError as e:
-            if len(use) == 1:
-                raise
-            failed[k] = e.what
-            continue
+    compared, fit_points = {}, {}
+    for k in use:
+        fc = read_frame_clouds(frame_file(clouds_dir, k))
+        xyz = fc.clouds[kind].xyz
+        compared[k] = xyz[np.all(np.isfinite(xyz), axis=1)]
+        if align == "icp":
+            fit_points[k] = _points_and_covariances(fc, fit_kinds, rig)
+        else:
+            fit_points[k] = (compared[k], None)
+    alignments, failed, wfit = align_frames(fit_points, vents, piv, [mesh], align=align, pool=pool, hold=hold,
+                                            axial=axial, twist=twist, fea_axis=fea_axis, fea_vent=fea_vent,
+                                            path=mesh_path, progress=progress if align == "icp" else None)
+    if len(use) == 1 and use[0] in failed:
+        k = use[0]
+        raise InputError(failed[k], path=mesh_path, frame=k,
+                         fix="check --units and the mesh, and that the vent is tracked")
+
+    rows, per_frame, pooled, extents, fit_rows = [], {}, [], [], []
+    for k in sorted(alignments):
+        al = alignments[k]
+        xyz = compared[k]
         q = SurfaceQuery(mesh, al.transform)
         d, _ = q.signed_distance(xyz)
         st = distance_stats(d)
@@ -129,8 +295,10 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
         fe, me = canopy_extent(q.vertices, v_w, a_w), canopy_extent(xyz, v_w, a_w)
         extents.append({key: fe[key] - me[key] for key in fe})
         per_frame[k] = {**al.as_dict(), "stats": st, "fea_extent": fe, "measured_extent": me}
-        if progress:
-            progress(i + 1, len(use), k)
+        if al.fit is not None:
+            fit_rows.append(_fit_row(k, al.fit))
+        if progress and align != "icp":
+            progress(len(rows), len(alignments), k)
     if not rows:
         raise InputError(f"no frame could be compared ({'; '.join(f'{k}: {w}' for k, w in failed.items())})",
                          path=mesh_path, fix="check --units and the mesh, and that the vent is tracked")
@@ -142,6 +310,11 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
         w.writerow(COLUMNS)
         for r in rows:
             w.writerow([r[0], r[1]] + [_num(x) for x in r[2:]])
+    if fit_rows:
+        with open(out / "fit.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(FIT_COLUMNS)
+            w.writerows(fit_rows)
     alld = np.concatenate(pooled)
     window_stats = distance_stats(alld)
     diff = {f"fea_minus_measured_{key}": float(np.median([e[key] for e in extents])) for key in extents[0]}
@@ -151,6 +324,12 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
                "extent_differences_median": diff, "mesh_info": mesh.info,
                "sign": "positive on the side the FEA face normals point to (outward for a canopy)",
                "transform": "FEA coordinates (metres) -> take world frame (camera 1)",
+               "options": {"pool": int(pool), "hold": hold if isinstance(hold, str) else list(hold),
+                           "axial": axial, "twist": twist, "align_kind": align_kind,
+                           "weights": ("triangulation covariances from " + str(rig_source)) if rig is not None
+                           else ("line of sight and triangulation angle (" + str(rig_source) + ")")
+                           if align == "icp" else None},
+               "window_fit": wfit,
                "per_frame": {str(k): v for k, v in per_frame.items()}, "seconds": time.time() - t_start}
     (out / "alignment.json").write_text(json.dumps(summary, indent=1, default=str))
     _histogram_png(out / "histogram.png", alld,
