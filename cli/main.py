@@ -421,8 +421,8 @@ def cmd_fea(args) -> int:
     fit = (s.get("window_fit") or {}).get("fitted", {})
     if "offset" in fit:
         o = fit["offset"]
-        print(f"  fitted normal offset of the measured surface from the FEA surface (positive outward): {o['value']:+.4f} m "
-              f"± {o['sigma']:.4f} (the robust, weighted reading; per frame in fit.csv)")
+        print(f"  fitted normal offset of the measured surface from the FEA surface (positive outward): "
+              f"{o['value']:+.4f} m ± {o['sigma']:.4f} (the robust, weighted reading; per frame in fit.csv)")
     for key, value in s["extent_differences_median"].items():
         print(f"  {key.replace('_', ' ')}: {value:+.3f}")
     for k, why in s["failed"].items():
