@@ -46,7 +46,8 @@ import numpy as np
 
 from .cloud_store import KINDS, finished_frames, frame_file, read_frame_clouds
 from .errors import InputError
-from .fea_compare import STAT_COLUMNS, SurfaceQuery, distance_histogram, distance_stats
+from .fea_compare import STAT_COLUMNS, SurfaceQuery, distance_stats
+from .fea_job import _histogram_png, _num   # one histogram and one number format for the fea files
 
 FEA_DIR = "fea"
 COMPARISON_FILE = "comparison.csv"
@@ -208,28 +209,6 @@ def series_schedule(n_steps: int, frames) -> dict[int, int]:
     return {int(k): min(j, n_steps - 1) for j, k in enumerate(sorted(int(f) for f in frames))}
 
 
-def _num(x) -> str:
-    return "" if x is None or not np.isfinite(x) else f"{x:.6g}"
-
-
-def _histogram(path: Path, d: np.ndarray, title: str) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    counts, edges = distance_histogram(d)
-    fig = Figure(figsize=(6, 4), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(111)
-    ax.bar(1e3 * edges[:-1], counts, width=1e3 * np.diff(edges), align="edge")
-    ax.axvline(1e3 * float(np.mean(d)), color="k", lw=1, label=f"mean {1e3 * np.mean(d):.1f} mm")
-    ax.set_xlabel("signed distance to the FEA surface (mm, + outward)")
-    ax.set_ylabel("points")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-
-
 def _merge_series(take, path: Path, steps, runs: dict, failed: dict, units, align, kind) -> dict:
     """One comparison.csv / alignment.json / histogram.png for the per-step runs."""
     from .fea_job import COLUMNS
@@ -271,7 +250,7 @@ def _finish_series_files(take, summary: dict, pooled: np.ndarray, title: str) ->
     out = fea_dir(take)
     summary["window"] = distance_stats(pooled)
     (out / ALIGNMENT_FILE).write_text(json.dumps(summary, indent=1, default=str))
-    _histogram(out / HISTOGRAM_FILE, pooled, title)
+    _histogram_png(out / HISTOGRAM_FILE, pooled, title)
     summary["comparison_csv"] = str(out / COMPARISON_FILE)
 
 
