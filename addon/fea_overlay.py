@@ -29,7 +29,7 @@ import numpy as np
 
 from .animation import _INTERPOLATION, _fresh_action, _key_channel, fcurve_of
 from .geometry_nodes import (attribute_material, colour_points_and_output, geometry_node_group, group_input,
-                             input_identifiers, named_attribute, trailing_frames_selection)
+                             frame_points, input_identifiers, named_attribute)
 
 COLLECTION_NAME = "ChuteScope FEA"
 MESH_ROLE = "fea_mesh"
@@ -167,17 +167,7 @@ def distance_node_group() -> bpy.types.NodeTree:
     group_input(ng, "Color Max", "NodeSocketFloat", 0.01,
                 description="Signed distance shown red (outside the FEA surface), metres")
     nodes, links = ng.nodes, ng.links
-    gin = nodes.new("NodeGroupInput")
-    gin.location = (-1000, 0)
-    gout = nodes.new("NodeGroupOutput")
-    gout.location = (900, 0)
-    keep = trailing_frames_selection(nodes, links, gin.outputs["Trailing Frames"])
-    to_points = nodes.new("GeometryNodeMeshToPoints")
-    to_points.mode = "VERTICES"
-    to_points.location = (0, 100)
-    links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
-    links.new(keep, to_points.inputs["Selection"])
-    links.new(gin.outputs["Point Radius"], to_points.inputs["Radius"])
+    gin, gout, to_points = frame_points(nodes, links)
     distance = named_attribute(nodes, DISTANCE_ATTRIBUTE, "FLOAT", (-250, -250))
     colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], distance.outputs["Attribute"],
                              COLOR_ATTRIBUTE, distance_material())

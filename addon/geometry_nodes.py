@@ -152,3 +152,22 @@ def colour_points_and_output(nodes, links, gin, gout, points_socket, value_socke
     set_material.location = (680, 100)
     links.new(store.outputs["Geometry"], set_material.inputs["Geometry"])
     links.new(set_material.outputs["Geometry"], gout.inputs[0])
+
+
+def frame_points(nodes, links):
+    """(group input, group output, Mesh to Points node): the vertices of the current frame and
+    the Trailing Frames before it turned into points of the group's Point Radius; the head of
+    a coloured point display (colour_points_and_output is its tail)."""
+    gin = nodes.new("NodeGroupInput")
+    gin.location = (-1000, 0)
+    gout = nodes.new("NodeGroupOutput")
+    gout.location = (900, 0)
+    # the trailing window: 0 <= round(scene frame) - frame < Trailing Frames
+    keep = trailing_frames_selection(nodes, links, gin.outputs["Trailing Frames"])
+    to_points = nodes.new("GeometryNodeMeshToPoints")
+    to_points.mode = "VERTICES"
+    to_points.location = (0, 100)
+    links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
+    links.new(keep, to_points.inputs["Selection"])
+    links.new(gin.outputs["Point Radius"], to_points.inputs["Radius"])
+    return gin, gout, to_points

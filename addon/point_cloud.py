@@ -32,7 +32,7 @@ import numpy as np
 from ..core.cloud_store import KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 from ..core.errors import InputError
 from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, colour_points_and_output, geometry_node_group,
-                             group_input, input_identifiers, named_attribute, trailing_frames_selection)
+                             frame_points, group_input, input_identifiers, named_attribute)
 
 SCENE_FRAME_OFFSET = 0  # scene frame of take frame set 0 (scene_builder.build_take_scene: frame_start = 0)
 NODE_GROUP_NAME = "ChuteScope Animated Cloud"
@@ -82,20 +82,7 @@ def cloud_node_group() -> bpy.types.NodeTree:
     group_input(ng, "Color Max", "NodeSocketFloat", 1.0, description="Value shown at the high end of the ramp")
 
     nodes, links = ng.nodes, ng.links
-    gin = nodes.new("NodeGroupInput")
-    gin.location = (-1000, 0)
-    gout = nodes.new("NodeGroupOutput")
-    gout.location = (900, 0)
-
-    # the trailing window: 0 <= round(scene frame) - frame < Trailing Frames
-    keep = trailing_frames_selection(nodes, links, gin.outputs["Trailing Frames"])
-
-    to_points = nodes.new("GeometryNodeMeshToPoints")
-    to_points.mode = "VERTICES"
-    to_points.location = (0, 100)
-    links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
-    links.new(keep, to_points.inputs["Selection"])
-    links.new(gin.outputs["Point Radius"], to_points.inputs["Radius"])
+    gin, gout, to_points = frame_points(nodes, links)
 
     # colour value: the chosen attribute, normalised to 0..1 by Color Min .. Color Max
     switch = nodes.new("GeometryNodeIndexSwitch")
