@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 
 from .animation import _INTERPOLATION, _fresh_action, _key_channel, fcurve_of
-from .geometry_nodes import (attribute_material, colour_points_and_output, geometry_node_group, group_input,
+from .geometry_nodes import (attribute_material, attribute_output, colour_points_and_output, geometry_node_group, group_input,
                              frame_points, input_identifiers, named_attribute)
 
 COLLECTION_NAME = "ChuteScope FEA"
@@ -39,7 +39,7 @@ SURFACE_MATERIAL = "ChuteScope FEA Surface"
 SURFACE_COLOUR = (0.85, 0.55, 0.15)
 DISTANCE_MATERIAL = "ChuteScope FEA Distance"
 NODE_GROUP_NAME = "ChuteScope FEA Distance"
-NODE_GROUP_VERSION = 1
+NODE_GROUP_VERSION = 2
 MODIFIER_NAME = "ChuteScope FEA Distance"
 DISTANCE_ATTRIBUTE = "signed_distance_m"
 COLOR_ATTRIBUTE = "fea_color_value"
@@ -169,7 +169,7 @@ def distance_node_group() -> bpy.types.NodeTree:
     nodes, links = ng.nodes, ng.links
     gin, gout, to_points = frame_points(nodes, links)
     distance = named_attribute(nodes, DISTANCE_ATTRIBUTE, "FLOAT", (-250, -250))
-    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], distance.outputs["Attribute"],
+    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], attribute_output(distance),
                              COLOR_ATTRIBUTE, distance_material())
     ng["chutescope_version"] = NODE_GROUP_VERSION
     return ng

@@ -3,6 +3,8 @@ contours): every frame's elements live in one mesh with an INT `frame` attribute
 selection keeps those of the current frame and the few before it."""
 from __future__ import annotations
 
+from .compat import clear_group_sockets, group_input_identifiers, new_group_socket, socket
+
 
 def geometry_node_group(name: str, version: int):
     """(node group, up to date): the group `name` as saved when its version stamp is `version`,
@@ -16,21 +18,20 @@ def geometry_node_group(name: str, version: int):
     if ng is None:
         ng = bpy.data.node_groups.new(name, "GeometryNodeTree")
     ng.nodes.clear()
-    ng.interface.clear()
-    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    clear_group_sockets(ng)
+    new_group_socket(ng, "Geometry", "INPUT", "NodeSocketGeometry")
+    new_group_socket(ng, "Geometry", "OUTPUT", "NodeSocketGeometry")
     return ng, False
 
 
 def input_identifiers(ng) -> dict[str, str]:
     """Input socket name -> identifier (the key of a Geometry Nodes modifier's input values)."""
-    return {item.name: item.identifier for item in ng.interface.items_tree
-            if item.item_type == "SOCKET" and item.in_out == "INPUT"}
+    return group_input_identifiers(ng)
 
 
 def group_input(ng, name, socket_type, default, *, min_value=None, max_value=None, subtype=None, description=""):
-    """A node group input socket (Blender 4.0+ interface API) with its default and limits."""
-    sock = ng.interface.new_socket(name, in_out="INPUT", socket_type=socket_type)
+    """A node group input socket with its default and limits."""
+    sock = new_group_socket(ng, name, "INPUT", socket_type)
     sock.default_value = default
     if min_value is not None:
         sock.min_value = min_value
@@ -53,6 +54,39 @@ def named_attribute(nodes, name: str, data_type: str, location):
     return node
 
 
+def attribute_output(named_attribute_node):
+    """The Named Attribute node's output of its data type."""
+    return socket(named_attribute_node.outputs, "Attribute")
+
+
+def indexed_value(nodes, links, index_socket, value_sockets, location):
+    """The float socket value_sockets[index]: the sum of value_i * (index == i), built from
+    nodes every supported Blender has (Index Switch is 4.1+)."""
+    x, y = location
+    total = None
+    for i, value in enumerate(value_sockets):
+        is_i = nodes.new("FunctionNodeCompare")
+        is_i.data_type, is_i.operation = "INT", "EQUAL"
+        is_i.location = (x, y - 160 * i)
+        links.new(index_socket, is_i.inputs[2])  # the INT A, B pair follows the FLOAT and VECTOR ones
+        is_i.inputs[3].default_value = i
+        term = nodes.new("ShaderNodeMath")
+        term.operation = "MULTIPLY"
+        term.location = (x + 180, y - 160 * i)
+        links.new(value, term.inputs[0])
+        links.new(is_i.outputs[0], term.inputs[1])
+        if total is None:
+            total = term.outputs[0]
+            continue
+        add = nodes.new("ShaderNodeMath")
+        add.operation = "ADD"
+        add.location = (x + 360, y - 160 * i)
+        links.new(total, add.inputs[0])
+        links.new(term.outputs[0], add.inputs[1])
+        total = add.outputs[0]
+    return total
+
+
 def trailing_frames_selection(nodes, links, trailing_frames_socket):
     """The boolean socket 0 <= round(scene frame) - frame < Trailing Frames."""
     time = nodes.new("GeometryNodeInputSceneTime")
@@ -66,7 +100,7 @@ def trailing_frames_selection(nodes, links, trailing_frames_socket):
     age.operation = "SUBTRACT"
     age.location = (-600, 400)
     links.new(current.outputs[0], age.inputs[0])
-    links.new(frame.outputs["Attribute"], age.inputs[1])
+    links.new(attribute_output(frame), age.inputs[1])
     not_future = nodes.new("FunctionNodeCompare")
     not_future.data_type, not_future.operation = "FLOAT", "GREATER_EQUAL"
     not_future.location = (-400, 500)
@@ -146,7 +180,7 @@ def colour_points_and_output(nodes, links, gin, gout, points_socket, value_socke
     store.inputs["Name"].default_value = colour_attribute
     store.location = (450, 100)
     links.new(points_socket, store.inputs["Geometry"])
-    links.new(normalise.outputs["Result"], store.inputs["Value"])
+    links.new(normalise.outputs["Result"], socket(store.inputs, "Value"))
     set_material = nodes.new("GeometryNodeSetMaterial")
     set_material.inputs["Material"].default_value = material
     set_material.location = (680, 100)

@@ -31,12 +31,13 @@ import numpy as np
 
 from ..core.cloud_store import KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 from ..core.errors import InputError
-from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, colour_points_and_output, geometry_node_group,
-                             frame_points, group_input, input_identifiers, named_attribute)
+from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, attribute_output, colour_points_and_output, geometry_node_group,
+                             frame_points, group_input, indexed_value, input_identifiers,
+                             named_attribute)
 
 SCENE_FRAME_OFFSET = 0  # scene frame of take frame set 0 (scene_builder.build_take_scene: frame_start = 0)
 NODE_GROUP_NAME = "ChuteScope Animated Cloud"
-NODE_GROUP_VERSION = 1
+NODE_GROUP_VERSION = 3
 MATERIAL_NAME = "ChuteScope Cloud"
 MODIFIER_NAME = "ChuteScope Cloud"
 COLOR_ATTRIBUTE = "color_value"
@@ -85,16 +86,10 @@ def cloud_node_group() -> bpy.types.NodeTree:
     gin, gout, to_points = frame_points(nodes, links)
 
     # colour value: the chosen attribute, normalised to 0..1 by Color Min .. Color Max
-    switch = nodes.new("GeometryNodeIndexSwitch")
-    switch.data_type = "FLOAT"
-    switch.location = (0, -250)
-    while len(switch.index_switch_items) < len(COLOR_BY):
-        switch.index_switch_items.new()
-    links.new(gin.outputs["Color By"], switch.inputs["Index"])
-    for index, attribute, _label, _unit in COLOR_BY.values():
-        node = named_attribute(nodes, attribute, "FLOAT", (-250, -200 - 120 * index))
-        links.new(node.outputs["Attribute"], switch.inputs[index + 1])
-    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], switch.outputs[0], COLOR_ATTRIBUTE,
+    values = [attribute_output(named_attribute(nodes, attribute, "FLOAT", (-450, -200 - 120 * index)))
+              for index, attribute, _label, _unit in COLOR_BY.values()]
+    value = indexed_value(nodes, links, gin.outputs["Color By"], values, (-250, -250))
+    colour_points_and_output(nodes, links, gin, gout, to_points.outputs["Points"], value, COLOR_ATTRIBUTE,
                              cloud_material())
     ng["chutescope_version"] = NODE_GROUP_VERSION
     return ng

@@ -7,6 +7,7 @@ from mathutils import Matrix
 from ..core.aligned_footage import prepare_aligned_footage
 from ..core.blender_camera import blender_camera_params, gimbal_animation
 from ..core.take import Take
+from .compat import set_principal_point_px
 from ..core.timebase import blender_fps
 
 COLLECTION_PREFIX = "ChuteScope "
@@ -46,7 +47,7 @@ def _mirror_distortion(clip: bpy.types.MovieClip, params) -> None:
     tc.units = "PIXELS"
     tc.pixel_aspect = params.pixel_aspect[0] / params.pixel_aspect[1]  # = fy / fx, libmv's y scale
     tc.focal_length_pixels = params.focal_px
-    tc.principal_point_pixels = params.principal_point_px
+    set_principal_point_px(tc, params.principal_point_px)
     tc.distortion_model = "BROWN"
     tc.brown_k1, tc.brown_k2, tc.brown_k3, tc.brown_k4 = params.brown_k
     tc.brown_p1, tc.brown_p2 = params.brown_p
@@ -108,13 +109,15 @@ def _animate_gimbal(obj, data, moving, notes: list) -> None:
         notes.append(f"{obj.name}: its gimbal file has no pointing for any frame set")
 
 
-def build_take_scene(take: Take, scene: bpy.types.Scene | None = None, *, footage: bool = True) -> dict:
-    """Cameras, clips and the rig frame of `take` in `scene`. Returns what was built."""
+def build_take_scene(take: Take, scene: bpy.types.Scene | None = None, *, footage: bool = True,
+                     footage_dir=None) -> dict:
+    """Cameras, clips and the rig frame of `take` in `scene`. Returns what was built. The
+    re-timed display footage goes to footage_dir (default TAKE/analysis/blender/footage)."""
     scene = scene or bpy.context.scene
     rig = take.rig
     tb = take.time_base
     take.validate()
-    aligned = prepare_aligned_footage(take) if footage else {}
+    aligned = prepare_aligned_footage(take, footage_dir) if footage else {}
 
     fps, fps_base = blender_fps(tb.fps)
     scene.render.fps, scene.render.fps_base = fps, fps_base

@@ -40,13 +40,13 @@ import bpy
 import numpy as np
 
 from ..core.errors import InputError
-from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, geometry_node_group, group_input,
+from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, attribute_output, geometry_node_group, group_input,
                              input_identifiers, named_attribute, trailing_frames_selection)
 
 OBJECT_NAME = "ChuteScope Skirt Contours"
 ROLE = "skirt_contours"
 NODE_GROUP_NAME = "ChuteScope Skirt Contours"
-NODE_GROUP_VERSION = 1
+NODE_GROUP_VERSION = 2
 MATERIAL_NAME = "ChuteScope Skirt"
 MODIFIER_NAME = "ChuteScope Skirt"
 COLOR_ATTRIBUTE = "skirt_color"
@@ -147,11 +147,20 @@ def skirt_node_group() -> bpy.types.NodeTree:
     to_points.mode = "VERTICES"
     to_points.location = (150, 100)
     links.new(separate.outputs["Selection"], to_points.inputs["Mesh"])
+    if not hasattr(bpy.types, "GeometryNodePointsToCurves"):  # Blender < 4.0: the points themselves
+        to_points.inputs["Radius"].default_value = 0.0
+        links.new(gin.outputs["Line Radius"], to_points.inputs["Radius"])
+        set_material = nodes.new("GeometryNodeSetMaterial")
+        set_material.inputs["Material"].default_value = skirt_material()
+        links.new(to_points.outputs["Points"], set_material.inputs["Geometry"])
+        links.new(set_material.outputs["Geometry"], gout.inputs[0])
+        ng["chutescope_version"] = NODE_GROUP_VERSION
+        return ng
     to_curves = nodes.new("GeometryNodePointsToCurves")  # one curve per frame, points in file order
     to_curves.location = (300, 100)
     links.new(to_points.outputs["Points"], to_curves.inputs["Points"])
     frame = named_attribute(nodes, "frame", "INT", (150, 300))
-    links.new(frame.outputs["Attribute"], to_curves.inputs["Curve Group ID"])
+    links.new(attribute_output(frame), to_curves.inputs["Curve Group ID"])
     cyclic = nodes.new("GeometryNodeSetSplineCyclic")
     cyclic.inputs["Cyclic"].default_value = True
     cyclic.location = (450, 100)
