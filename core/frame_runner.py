@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from .errors import ChuteScopeError
+from .worker_bootstrap import PACKAGE, bootstrap_code
 
 START_METHOD = "spawn"
 WORKER_DIED = "worker process died"
@@ -245,8 +246,11 @@ def _watch_parent(parent_pid: int) -> None:
 
 
 def _new_pool(workers: int) -> ProcessPoolExecutor:
+    # the initializer is exec (importable anywhere): it loads the package under this process's
+    # name for it before any task is unpickled, then runs _worker_init
+    init = bootstrap_code(f"from {PACKAGE}.core.frame_runner import _worker_init; _worker_init({os.getpid()})")
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(START_METHOD),
-                               initializer=_worker_init, initargs=(os.getpid(),))
+                               initializer=exec, initargs=(init, {}))
 
 
 def _outcome(fut):

@@ -1,20 +1,11 @@
 """Calibrate Rig: fit the rig from the take's board footage and update the cameras in place."""
 import bpy
 
-from ..addon.job_operator import ModalJobOperator, error_text
+from ..addon.job_operator import JobProgress, ModalJobOperator, error_text
 from ..addon.jobs import Cancelled, Job
+from ..core import job_entries
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
-
-
-def _calibrate(take, model, progress=None):
-    from ..core.calibration_job import run_calibration
-
-    # worker processes are not started from inside Blender: detection runs in this job's thread
-    return run_calibration(take.analysis_dir / "calibration", take.calibration_board,
-                           {n: str(p) for n, p in take.calibration_sources.items()},
-                           timestamps={n: str(p) for n, p in take.calibration_timestamps.items()} or None,
-                           model=model, workers=1, progress=progress)
 
 
 def calibration_unavailable(context) -> str | None:
@@ -42,9 +33,6 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
     def job_state(self, context):
         return context.scene.chutescope_calibration
 
-    def progress_text(self) -> str:
-        return f"{self._job.done_units} detection chunks done"
-
     @classmethod
     def poll(cls, context):
         reason = calibration_unavailable(context)
@@ -55,7 +43,8 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
     def execute(self, context):
         take = scene_take(context.scene)
         state = context.scene.chutescope_calibration
-        job = Job(_calibrate, take, state.model)
+        self._tracker = JobProgress()
+        job = Job(job_entries.calibrate, str(take.file), state.model, on_progress=self._tracker)
         state.status, state.message = "running", ""
         return self.start_job(context, job)
 

@@ -12,6 +12,7 @@ import numpy as np
 from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
+from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
 
 _MESH_CACHE: dict = {}   # (path, mtime, units) -> SurfaceMesh: a moved comparison re-reads nothing
@@ -19,15 +20,6 @@ _MESH_CACHE: dict = {}   # (path, mtime, units) -> SurfaceMesh: a moved comparis
 
 def _mm(x, sign: str = "+") -> str:
     return "—" if x is None or not np.isfinite(x) else f"{1e3 * x:{sign}.1f} mm"
-
-
-def _fea_job(take_file, mesh_path, units, align, kind, tracker, progress=None):
-    from ..core.fea_overlay import prepare_overlay
-    from ..core.take import load_take
-
-    tracker.job_progress = progress
-    take = load_take(take_file)  # the worker's own
-    return prepare_overlay(take, mesh_path, units=units, align=align, kind=kind, progress=tracker)
 
 
 def _cached_mesh(path: str, units: str):
@@ -78,7 +70,8 @@ class CHUTESCOPE_OT_overlay_fea(ModalJobOperator, bpy.types.Operator):
             return fail(self, state, str(exc))
         mesh_path = bpy.path.abspath(state.mesh_path.strip())
         self._tracker = JobProgress()
-        job = Job(_fea_job, str(take.file), mesh_path, state.units, state.align, self.kind, self._tracker)
+        job = Job(job_entries.fea_overlay, str(take.file), mesh_path, state.units, state.align, self.kind,
+                  on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)
 

@@ -9,6 +9,7 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
+from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
 
 REPORT_FILE = "report.html"   # core/report.py REPORT_FILE, under TAKE/analysis/
@@ -79,15 +80,6 @@ def products_config(state) -> dict:
     return config
 
 
-def _products_job(take_file, config, tracker, progress=None):
-    from ..core.products_job import ProductsConfig, run_products
-    from ..core.take import load_take
-
-    tracker.job_progress = progress
-    take = load_take(take_file)  # the worker's own: frame sources are not shared across threads
-    return run_products(take, ProductsConfig.from_dict(config), progress=tracker)
-
-
 class CHUTESCOPE_OT_run_products(TakeOperator, ModalJobOperator, bpy.types.Operator):
     """Compute the data products (projected area, tilt, velocities, skirt contours, profile, report)
     from the take's point clouds and vent track, and show them"""
@@ -108,7 +100,7 @@ class CHUTESCOPE_OT_run_products(TakeOperator, ModalJobOperator, bpy.types.Opera
         except ChuteScopeError as exc:
             return fail(self, state, str(exc))
         self._tracker = JobProgress()
-        job = Job(_products_job, str(take.file), config, self._tracker)
+        job = Job(job_entries.products, str(take.file), config, on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)
 

@@ -5,12 +5,8 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text
 from ..addon.jobs import Cancelled, Job
 from ..addon.take_cache import scene_take
+from ..core import job_entries
 from ..core.errors import ChuteScopeError
-
-
-def _reconstruct(run_reconstruction, take_root, frames, workers, tracker, progress=None):
-    tracker.job_progress = progress
-    return run_reconstruction(str(take_root), frames=frames, workers=workers, progress=tracker)
 
 
 def import_clouds(operator, context, take) -> set:
@@ -39,6 +35,48 @@ def import_clouds(operator, context, take) -> set:
     return {"FINISHED"}
 
 
+class LiveClouds:
+    """The clouds of the frames finished so far, shown while the job runs: rebuilt when new
+    frames are on disk, at most every LIVE_PERIOD_S and never more than a tenth of the time
+    (a rebuild runs on the main thread)."""
+
+    LIVE_PERIOD_S = 0.5
+    last = None   # the latest run's, for its figures
+
+    def __init__(self, take_root):
+        from ..core.reconstruct_job import clouds_dir
+        from ..core.take import load_take
+
+        self.clouds_dir = clouds_dir(load_take(take_root))
+        self.take_root = take_root
+        self.shown = None
+        self.next_check = 0.0
+        self.updates, self.max_update_ms = 0, 0.0   # what the live display cost the main thread
+
+    def update(self, operator, context) -> bool:
+        import time
+
+        from ..addon.point_cloud import import_take_clouds
+        from ..core.cloud_store import finished_frames
+
+        now = time.perf_counter()
+        if now < self.next_check:
+            return False
+        self.next_check = now + self.LIVE_PERIOD_S
+        n = len(finished_frames(self.clouds_dir)) if self.clouds_dir.is_dir() else 0
+        if n == 0 or n == self.shown:
+            return False
+        try:
+            import_take_clouds(self.take_root, scene=context.scene)
+        except (ChuteScopeError, OSError, ValueError):
+            return False  # a frame being written: the next tick tries again
+        spent = time.perf_counter() - now
+        self.next_check = now + max(self.LIVE_PERIOD_S, 10.0 * spent)
+        self.shown = n
+        self.updates, self.max_update_ms = self.updates + 1, max(self.max_update_ms, 1000.0 * spent)
+        return True
+
+
 class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operator):
     """Reconstruct the take's per-frame point clouds (pairwise and triplet) and show them animated"""
 
@@ -46,7 +84,6 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
     bl_label = "Reconstruct"
     bl_options = {"REGISTER"}
     job_label = "reconstructing"
-    redraw_view3d = True
 
     def job_state(self, context):
         return context.scene.chutescope_reconstruction
@@ -55,7 +92,7 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
         state = context.scene.chutescope_reconstruction
         try:
             take = scene_take(context.scene)
-            from ..core.reconstruct_job import run_reconstruction
+            from ..core.reconstruct_job import run_reconstruction  # noqa: F401  (is the reconstruction there?)
         except ChuteScopeError as exc:
             state.status, state.message = "failed", str(exc)
             self.report({"ERROR"}, str(exc))
@@ -70,10 +107,22 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
                 self.report({"ERROR"}, f"frame range {state.frame_first}..{state.frame_last} is empty")
                 return {"CANCELLED"}
             frames = list(range(state.frame_first, state.frame_last + 1))
+        from ..addon.preferences import job_workers, settings, sift_options
+        from ..core.reconstruct_job import ReconstructConfig
+
+        prefs = settings(context)
+        config = ReconstructConfig()
+        config.options.sift = sift_options(prefs)
+        workers = job_workers(state.workers, prefs)
         self._tracker = JobProgress()
-        job = Job(_reconstruct, run_reconstruction, take.root, frames, state.workers or None, self._tracker)
+        self._live = LiveClouds.last = LiveClouds(take.root)
+        job = Job(job_entries.reconstruct, str(take.root), frames, workers, prefs.scheduler or None, config,
+                  on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)
+
+    def on_tick(self, context) -> bool:
+        return self._live.update(self, context)
 
     def finish_job(self, context, job):
         state = context.scene.chutescope_reconstruction

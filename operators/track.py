@@ -7,6 +7,7 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
+from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
 
 VENT = "vent"
@@ -68,15 +69,6 @@ def import_tracks(operator, context, take) -> set:
     return {"FINISHED"}
 
 
-def _track_job(take_file, start, config, tracker, progress=None):
-    from ..core.take import load_take
-    from ..core.track_job import TrackConfig, run_tracking
-
-    tracker.job_progress = progress
-    take = load_take(take_file)  # the worker's own: frame sources are not shared across threads
-    return run_tracking(take, target=VENT, start=start, config=TrackConfig.from_dict(config), progress=tracker)
-
-
 def clip_hints(scene, take, start):
     """The user's click: markers of a clip track named "vent" at the start frame (the first
     frame with one when the start is automatic) are the vent's positions there. Returns
@@ -106,28 +98,10 @@ def track_config(state) -> dict:
     return config
 
 
-def _system_job(take_file, start, max_reproj_px, tracker, progress=None):
-    from ..core.system_track_job import SystemTrackConfig, run_system_tracking
-    from ..core.take import load_take
-
-    tracker.job_progress = progress
-    config = SystemTrackConfig(middle=start, max_reproj_px=max_reproj_px)
-    return run_system_tracking(load_take(take_file), config=config, progress=tracker)
-
-
-def _relative_job(take_file, tracker, progress=None):
-    from ..core.canopy_relative_job import run_canopy_relative
-    from ..core.take import load_take
-
-    tracker.job_progress = progress
-    return run_canopy_relative(load_take(take_file), progress=tracker)
-
-
 class _TrackingJob(TakeOperator, ModalJobOperator):
     """A tracking job in a worker, then its empties (Import Tracks)."""
 
     bl_options = {"REGISTER"}
-    redraw_view3d = True
 
     def job_state(self, context):
         return context.scene.chutescope_tracking
@@ -170,7 +144,7 @@ class CHUTESCOPE_OT_track_vent(_TrackingJob, bpy.types.Operator):
         start = state.start_frame if state.start_frame >= 0 else None
         config = track_config(state)
         config["hints"], start = clip_hints(context.scene, take, start)
-        return Job(_track_job, str(take.file), start, config, self._tracker)
+        return Job(job_entries.track_vent, str(take.file), start, config, on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
@@ -184,7 +158,8 @@ class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     def make_job(self, context, take, state):
         start = state.start_frame if state.start_frame >= 0 else None
         # the panel's gate is the vent's (1 px default); ground cameras' pointing noise needs more
-        return Job(_system_job, str(take.file), start, max(float(state.max_reproj_px), 3.0), self._tracker)
+        return Job(job_entries.track_system, str(take.file), start, max(float(state.max_reproj_px), 3.0),
+                   on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
@@ -205,7 +180,7 @@ class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
         return True
 
     def make_job(self, context, take, state):
-        return Job(_relative_job, str(take.file), self._tracker)
+        return Job(job_entries.track_canopy_relative, str(take.file), on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_import_tracks(TakeOperator, bpy.types.Operator):

@@ -307,7 +307,7 @@ def fake_reconstruct_job(monkeypatch):
         from chutescope.core.take import load_take
 
         t = load_take(take)
-        calls.update(take=take, frames=frames, workers=workers)
+        calls.update(take=take, frames=frames, workers=workers, scheduler=scheduler, config=config)
         done = list(frames if frames is not None else range(t.time_base.n_sets))
         if calls.get("fail"):
             from chutescope.core.errors import ChuteScopeError
@@ -319,8 +319,11 @@ def fake_reconstruct_job(monkeypatch):
                 progress(i + 1, len(done))
         return {"frames_done": done, "frames_failed": [], "clouds_dir": str(t.analysis_dir / "clouds")}
 
+    from chutescope.core import reconstruct_job
+
     module = types.ModuleType("chutescope.core.reconstruct_job")
     module.run_reconstruction = run_reconstruction
+    module.ReconstructConfig, module.clouds_dir = reconstruct_job.ReconstructConfig, reconstruct_job.clouds_dir
     monkeypatch.setitem(sys.modules, "chutescope.core.reconstruct_job", module)
     return calls
 
@@ -335,6 +338,9 @@ def test_reconstruct_operator_runs_the_job_and_imports_the_clouds(clean_blend, s
     state.use_frame_range, state.frame_first, state.frame_last, state.workers = True, 1, 2, 0
     assert bpy.ops.chutescope.reconstruct() == {"FINISHED"}
     assert fake_reconstruct_job["frames"] == [1, 2] and fake_reconstruct_job["workers"] is None
+    # the preferences' defaults (Blender keeps none for an add-on registered without addon_utils)
+    from chutescope.core.sift_options import SiftOptions
+    assert fake_reconstruct_job["config"].options.sift == SiftOptions() and fake_reconstruct_job["scheduler"] is None
     assert state.status == "done" and "2 frames reconstructed" in state.message
     clouds = {o["chutescope_kind"]: o for o in scene_clouds(scene)}
     assert len(clouds["pairwise"].data.vertices) == _count(1, "pairwise") + _count(2, "pairwise")
