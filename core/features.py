@@ -14,16 +14,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError
-
-
-@dataclass
-class SiftOptions:
-    max_features: int = 0              # 0 = every feature SIFT finds
-    contrast_threshold: float = 0.02   # OpenCV's default 0.04 finds too few on dark fabric
-    edge_threshold: float = 10.0
-    octave_layers: int = 3
-    sigma: float = 1.6
-    gamma: float = 0.5                 # 8-bit mapping: brightness**gamma stretches the dark canopy
+from .sift_options import SiftOptions  # noqa: F401  (re-exported: the options travel with the features)
 
 
 @dataclass

@@ -19,12 +19,14 @@ class CHUTESCOPE_OT_import_take(bpy.types.Operator, ImportHelper):
                                     description="Show each camera's footage as its background")
 
     def execute(self, context):
+        from ..addon.preferences import footage_cache_dir, settings
         from ..addon.scene_builder import build_take_scene
 
         state = context.scene.chutescope
         try:
             take = load_take(self.filepath)
-            built = build_take_scene(take, context.scene, footage=self.footage)
+            built = build_take_scene(take, context.scene, footage=self.footage,
+                                     footage_dir=footage_cache_dir(settings(context), take))
         except ChuteScopeError as exc:
             state.status, state.message = "failed", str(exc)
             self.report({"ERROR"}, str(exc))
