@@ -11,6 +11,17 @@ class ChuteScopeSceneState(bpy.types.PropertyGroup):
                                           description="Frames the cameras dropped, found by resequencing")
     status: bpy.props.StringProperty(name="Status", default="not run")
     message: bpy.props.StringProperty(name="Message")
+    # the last long job run from the UI: how responsive the UI stayed while it ran
+    job_label: bpy.props.StringProperty(name="Last Job")
+    job_ticks: bpy.props.IntProperty(name="Timer Ticks", description="Timer ticks the last job's modal loop saw")
+    job_max_tick_gap_ms: bpy.props.FloatProperty(
+        name="Longest UI Gap", precision=1,
+        description="Longest time between two timer ticks while the last job ran, milliseconds "
+                    "(how long the UI could not redraw)")
+    job_max_handler_ms: bpy.props.FloatProperty(
+        name="Longest Handler", precision=1,
+        description="Longest time ChuteScope's own code took on one timer tick of the last job, milliseconds "
+                    "(the rest of a gap is Blender redrawing)")
 
 
 class ChuteScopeCameraResult(bpy.types.PropertyGroup):
@@ -53,8 +64,9 @@ class ChuteScopeReconstructionState(bpy.types.PropertyGroup):
                                                         "(otherwise every frame set of the take)")
     frame_first: bpy.props.IntProperty(name="First", default=0, min=0, description="First frame set to reconstruct")
     frame_last: bpy.props.IntProperty(name="Last", default=0, min=0, description="Last frame set to reconstruct")
-    workers: bpy.props.IntProperty(name="Workers", default=1, min=0, max=256,
-                                   description="Worker processes for the per-frame work (0 = automatic)")
+    workers: bpy.props.IntProperty(name="Workers", default=0, min=0, max=256,
+                                   description="Worker processes for the per-frame work "
+                                               "(0 = the add-on preferences' worker count)")
     show_pairwise: bpy.props.BoolProperty(name="Pairwise", default=True, update=_display_updater("visibility"),
                                           description="Show the pairwise cloud (every cleaned two-view match)")
     show_triplet: bpy.props.BoolProperty(name="Triplet", default=True, update=_display_updater("visibility"),
@@ -162,8 +174,16 @@ class ChuteScopeFEAState(bpy.types.PropertyGroup):
                                      description="Opacity of the FEA surface (0 clear, 1 opaque)")
 
 
+class ChuteScopeExportState(bpy.types.PropertyGroup):
+    status: bpy.props.StringProperty(name="Status", default="not run")
+    message: bpy.props.StringProperty(name="Message")
+    progress: bpy.props.StringProperty(name="Progress")
+    folder: bpy.props.StringProperty(name="Folder", subtype="DIR_PATH", description="Where the last export wrote")
+
+
 CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationState, ChuteScopeReconstructionState,
-           ChuteScopeTrackingState, ChuteScopeSeriesItem, ChuteScopeProductsState, ChuteScopeFEAState)
+           ChuteScopeTrackingState, ChuteScopeSeriesItem, ChuteScopeProductsState, ChuteScopeFEAState,
+           ChuteScopeExportState)
 
 
 def register():
@@ -173,9 +193,11 @@ def register():
     bpy.types.Scene.chutescope_tracking = bpy.props.PointerProperty(type=ChuteScopeTrackingState)
     bpy.types.Scene.chutescope_products = bpy.props.PointerProperty(type=ChuteScopeProductsState)
     bpy.types.Scene.chutescope_fea = bpy.props.PointerProperty(type=ChuteScopeFEAState)
+    bpy.types.Scene.chutescope_export = bpy.props.PointerProperty(type=ChuteScopeExportState)
 
 
 def unregister():
+    del bpy.types.Scene.chutescope_export
     del bpy.types.Scene.chutescope_fea
     del bpy.types.Scene.chutescope_products
     del bpy.types.Scene.chutescope_tracking

@@ -1,7 +1,7 @@
 """Calibration panel: run the rig calibration and read its report."""
 import bpy
 
-from .base import ChuteScopePanel
+from .base import ChuteScopePanel, draw_step_state
 
 
 class CHUTESCOPE_PT_calibration(ChuteScopePanel, bpy.types.Panel):
@@ -17,10 +17,7 @@ class CHUTESCOPE_PT_calibration(ChuteScopePanel, bpy.types.Panel):
         col.operator("chutescope.calibrate_rig", icon="CAMERA_DATA")
         col.operator("chutescope.show_detections", icon="HIDE_OFF" if not state.showing_detections else "HIDE_ON",
                      text="Hide Detections" if state.showing_detections else "Show Detections")
-        icon = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME"}.get(state.status, "INFO")
-        col.label(text=f"Status: {state.status}", icon=icon)
-        if state.status == "running" and state.progress:
-            col.label(text=state.progress)
+        draw_step_state(col, state, "chutescope_calibration", max_lines=4)
         if state.status == "done":
             col.label(text=f"RMS {state.rms_px:.3f} px")
             box = layout.box()
@@ -29,9 +26,6 @@ class CHUTESCOPE_PT_calibration(ChuteScopePanel, bpy.types.Panel):
                 row.label(text=cam.name, icon="ERROR" if cam.rms_px > state.warn_px else "CHECKMARK")
                 row.label(text=f"{cam.rms_px:.3f} px")
                 row.label(text=f"{cam.views} views")
-        if state.message:
-            for line in state.message.split("; ")[:4]:
-                layout.label(text=line)
 
 
 CLASSES = (CHUTESCOPE_PT_calibration,)

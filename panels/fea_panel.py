@@ -3,9 +3,7 @@ reason when they cannot run), the status, the current frame's signed-distance st
 the colour legend."""
 import bpy
 
-from .base import ChuteScopePanel
-
-_STATUS_ICONS = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME", "cancelled": "CANCEL"}
+from .base import ChuteScopePanel, draw_step_state
 
 
 def _mm(x) -> str:
@@ -61,12 +59,7 @@ class CHUTESCOPE_PT_fea(ChuteScopePanel, bpy.types.Panel):
         why = compare_unavailable(context)
         if why:
             col.label(text=why, icon="INFO")
-        col.label(text=f"Status: {state.status}", icon=_STATUS_ICONS.get(state.status, "INFO"))
-        if state.status == "running" and state.progress:
-            col.label(text=state.progress)
-        if state.message:
-            for line in state.message.split("; ")[:6]:
-                col.label(text=line)
+        draw_step_state(col, state, "chutescope_fea")
         box = layout.box()
         for line in frame_lines(scene, scene.frame_current):
             box.label(text=line)

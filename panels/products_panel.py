@@ -2,9 +2,8 @@
 values read from the keyed custom properties of "ChuteScope Products"."""
 import bpy
 
-from .base import ChuteScopePanel
+from .base import ChuteScopePanel, draw_step_state
 
-_STATUS_ICONS = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME", "cancelled": "CANCEL"}
 NOT_COMPUTED = "not computed"
 
 
@@ -109,12 +108,7 @@ class CHUTESCOPE_PT_products(ChuteScopePanel, bpy.types.Panel):
         row.operator("chutescope.run_products", icon="PLAY")
         row.operator("chutescope.import_products", icon="IMPORT")
         col.operator("chutescope.open_report", icon="URL")
-        col.label(text=f"Status: {state.status}", icon=_STATUS_ICONS.get(state.status, "INFO"))
-        if state.status == "running" and state.progress:
-            col.label(text=state.progress)
-        if state.message:
-            for line in state.message.split("; ")[:6]:
-                col.label(text=line)
+        draw_step_state(col, state, "chutescope_products")
         col = layout.column()
         col.prop(state, "skirt_trailing_frames")
         col.prop(state, "skirt_line_radius")

@@ -1,7 +1,7 @@
 """Reconstruction panel: run the per-frame reconstruction, import its clouds, set how they show."""
 import bpy
 
-from .base import ChuteScopePanel
+from .base import ChuteScopePanel, draw_step_state
 
 
 class CHUTESCOPE_PT_reconstruction(ChuteScopePanel, bpy.types.Panel):
@@ -25,14 +25,7 @@ class CHUTESCOPE_PT_reconstruction(ChuteScopePanel, bpy.types.Panel):
         row = col.row(align=True)
         row.operator("chutescope.reconstruct", icon="POINTCLOUD_DATA")
         row.operator("chutescope.import_clouds", icon="IMPORT")
-        icon = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME", "cancelled": "CANCEL"}.get(
-            state.status, "INFO")
-        col.label(text=f"Status: {state.status}", icon=icon)
-        if state.status == "running" and state.progress:
-            col.label(text=state.progress)
-        if state.message:
-            for line in state.message.split("; ")[:4]:
-                col.label(text=line)
+        draw_step_state(col, state, "chutescope_reconstruction", max_lines=4)
 
         clouds = scene_clouds(scene)
         box = layout.box()

@@ -2,9 +2,7 @@
 the current frame's values of every track."""
 import bpy
 
-from .base import ChuteScopePanel
-
-_STATUS_ICONS = {"failed": "ERROR", "done": "CHECKMARK", "running": "SORTTIME", "cancelled": "CANCEL"}
+from .base import ChuteScopePanel, draw_step_state
 
 
 def _draw_track(layout, obj, frame: int) -> None:
@@ -46,12 +44,7 @@ class CHUTESCOPE_PT_tracking(ChuteScopePanel, bpy.types.Panel):
         row = col.row(align=True)
         row.operator("chutescope.push_vent_to_clips", icon="EXPORT")
         row.operator("chutescope.triangulate_clip_tracks", icon="EMPTY_AXIS")
-        col.label(text=f"Status: {state.status}", icon=_STATUS_ICONS.get(state.status, "INFO"))
-        if state.status == "running" and state.progress:
-            col.label(text=state.progress)
-        if state.message:
-            for line in state.message.split("; ")[:4]:
-                col.label(text=line)
+        draw_step_state(col, state, "chutescope_tracking", max_lines=4)
         tracks = scene_track_objects(scene)
         if not tracks:
             layout.label(text="No tracks in the scene", icon="INFO")

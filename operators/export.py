@@ -1,0 +1,88 @@
+"""Export: the reconstructed clouds as PLY files (every finished frame set, or the current
+one), and the take's analysis folder opened in the file manager."""
+import bpy
+
+from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, fail, job_failed
+from ..addon.jobs import Job
+from ..addon.take_cache import scene_take
+from ..core import job_entries
+from ..core.errors import ChuteScopeError
+
+
+class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Operator):
+    """Write the reconstructed clouds (pairwise and triplet) as PLY files, one per frame set and kind"""
+
+    bl_idname = "chutescope.export_clouds"
+    bl_label = "Export Clouds (PLY)"
+    bl_options = {"REGISTER"}
+    job_label = "exporting clouds"
+
+    directory: bpy.props.StringProperty(name="Folder", subtype="DIR_PATH",
+                                        description="Folder the PLY files are written to")
+    current_frame_only: bpy.props.BoolProperty(name="Current Frame Only", default=False,
+                                               description="Only the frame set shown now (otherwise every "
+                                                           "reconstructed frame set)")
+
+    def job_state(self, context):
+        return context.scene.chutescope_export
+
+    def invoke(self, context, event):
+        if not self.directory:
+            self.directory = str(scene_take(context.scene).analysis_dir / "export" / "ply") + "/"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        from ..addon.point_cloud import SCENE_FRAME_OFFSET
+        from ..core.cloud_store import finished_frames
+        from ..core.reconstruct_job import clouds_dir
+
+        state = context.scene.chutescope_export
+        try:
+            take = scene_take(context.scene)
+        except ChuteScopeError as exc:
+            return fail(self, state, str(exc))
+        src = clouds_dir(take)
+        frames = finished_frames(src) if src.is_dir() else []
+        if self.current_frame_only:
+            k = context.scene.frame_current - SCENE_FRAME_OFFSET
+            frames = [f for f in frames if f == k]
+        if not frames:
+            which = f"frame set {context.scene.frame_current - SCENE_FRAME_OFFSET}" if self.current_frame_only \
+                else "any frame set"
+            return fail(self, state, f"no reconstructed clouds for {which} in {src}; run Reconstruct first")
+        out_dir = bpy.path.abspath(self.directory) if self.directory else str(take.analysis_dir / "export" / "ply")
+        world = f"camera 1 ({take.camera_names[0]}) of {take.calibration.name}, metres"
+        self._tracker = JobProgress()
+        state.status, state.message, state.progress, state.folder = "running", "", "", out_dir
+        return self.start_job(context, Job(job_entries.export_clouds, str(src), out_dir, frames, world,
+                                           on_progress=self._tracker))
+
+    def finish_job(self, context, job):
+        state = context.scene.chutescope_export
+        state.progress = ""
+        outcome = job_failed(self, state, job, "Export Clouds")
+        if outcome is not None:
+            return outcome
+        state.status = "done"
+        state.message = f"{len(job.result)} PLY files written to {state.folder}"
+        self.report({"INFO"}, state.message)
+        return {"FINISHED"}
+
+
+class CHUTESCOPE_OT_open_analysis_folder(TakeOperator, bpy.types.Operator):
+    """Open the take's analysis folder (clouds, tracks, products, report) in the file manager"""
+
+    bl_idname = "chutescope.open_analysis_folder"
+    bl_label = "Open Analysis Folder"
+
+    def execute(self, context):
+        folder = scene_take(context.scene).analysis_dir
+        if not folder.is_dir():
+            self.report({"ERROR"}, f"{folder} does not exist yet: run a step first")
+            return {"CANCELLED"}
+        bpy.ops.wm.path_open(filepath=str(folder))
+        return {"FINISHED"}
+
+
+CLASSES = (CHUTESCOPE_OT_export_clouds, CHUTESCOPE_OT_open_analysis_folder)
