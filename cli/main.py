@@ -845,6 +845,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="reconstruct|cpd|velocity|fea-read|keys [OPTIONS]")
     bench.set_defaults(func=cmd_bench)
 
+    from .dist import add_parser as add_dist_parser  # dist: per-platform extension zips
+
+    add_dist_parser(sub)
+
     demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, build the scene")
     demo.add_argument("dir", nargs="?", default="demo", help="output folder (default ./demo)")
     demo.add_argument("--width", type=int, default=480)
