@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything ChuteScope needs on a Debian/Ubuntu machine with Python 3.11:
-# the system library open3d loads (libusb-1.0), a virtual environment in .venv with the
-# pinned packages, and the .pth line that makes the checkout importable as `chutescope`.
+# the system library open3d loads (libusb-1.0), Debian's Blender and Xvfb for the GUI tests,
+# a virtual environment in .venv with the pinned packages, and the .pth line that makes the
+# checkout importable as `chutescope`.
 # Safe to run again: it does only what is missing or out of date.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -39,6 +40,15 @@ fi
 if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   command -v apt-get >/dev/null 2>&1 || { echo "setup: install libusb-1.0 (needed by open3d)" >&2; exit 1; }
   apt_install libusb-1.0-0
+fi
+
+# the GUI tests run Debian's Blender (3.4) in a real window under Xvfb
+if ! command -v blender >/dev/null 2>&1 || ! command -v xvfb-run >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null 2>&1; then
+    apt_install --no-install-recommends blender xvfb xauth
+  else
+    say "no apt-get: install Blender and Xvfb (xvfb-run) yourself, or the GUI tests are skipped"
+  fi
 fi
 
 if [ ! -x "$VENV/bin/python" ]; then
