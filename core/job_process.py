@@ -19,7 +19,7 @@ import queue as queue_module
 import time
 import traceback
 
-from .worker_bootstrap import PACKAGE, bootstrap_code
+from .worker_bootstrap import PACKAGE, bootstrap_code, main_script_hidden
 
 KILL_AFTER_S = 10.0   # a cancelled job that has not stopped by then is terminated
 
@@ -83,7 +83,8 @@ class ProcessJob:
         # exec is importable in any interpreter, unlike this package under Blender's name for it
         self._proc = ctx.Process(target=exec, args=(code, env), name="chutescope-job", daemon=False)
         self.started = time.monotonic()
-        self._proc.start()
+        with main_script_hidden():
+            self._proc.start()
         return self
 
     def poll(self) -> None:
@@ -154,7 +155,8 @@ class ProcessJob:
 
         fn, args, kwargs = pickle.loads(self._payload)
         try:
-            self.result = fn(*args, progress=progress, **kwargs)
+            with main_script_hidden():   # the job's worker pools start inside
+                self.result = fn(*args, progress=progress, **kwargs)
         except BaseException as exc:  # reported by the caller, never lost
             self.error = exc
         self._ended = True

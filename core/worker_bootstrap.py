@@ -7,6 +7,9 @@ fresh interpreter can import neither by itself; so every worker first runs this 
 loads the package from this process's own files under this process's own name."""
 from __future__ import annotations
 
+import sys
+import types
+from contextlib import contextmanager
 from pathlib import Path
 
 PACKAGE = __name__.rpartition(".core.")[0]          # "chutescope", or "bl_ext.user_default.chutescope"
@@ -29,3 +32,22 @@ def bootstrap_code(then: str = "") -> str:
     """Python source: load the package (when the process has not), then run `then`, in which
     the package is importable as PACKAGE."""
     return _TEMPLATE.format(package=PACKAGE, root=ROOT) + then
+
+
+@contextmanager
+def main_script_hidden():
+    """While it lasts, spawned processes do not re-run this process's main script.
+
+    A spawned child imports the parent's `__main__` file first (as `__mp_main__`). A script
+    run by `blender -b --python script.py` is that file, is not written for it (no
+    `if __name__ == "__main__":`), and imports bpy, which a plain interpreter lacks: every worker
+    would die. Jobs start their processes inside this context, with a `__main__` that names no file."""
+    saved = sys.modules.get("__main__")
+    if saved is None or getattr(saved, "__file__", None) is None:
+        yield
+        return
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = saved
