@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import numpy as np
 from .boards.spec import Board, load_board
 from .calibration import CalibrationResult, Observation, calibrate_rig
 from .errors import InputError
+from .frame_runner import process_pool
 from .frames import open_source
 from .rotation import rodrigues_from_rotation
 from .timebase import build_time_base, read_timestamps
@@ -55,10 +55,15 @@ def detect_in_sources(board: Board, sources: dict[str, str], every: int = 1, wor
         for (name, _, _), rows in zip(chunks, done):
             _collect(result[name], rows, progress)
         return result
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers) as pool:
         futures = [(name, pool.submit(_detect_chunk, board, path, name, idx)) for name, path, idx in chunks]
-        for name, fut in futures:
-            _collect(result[name], fut.result(), progress)
+        try:
+            for name, fut in futures:
+                _collect(result[name], fut.result(), progress)
+        except BaseException:   # cancelled (or a chunk failed): do not wait for the chunks not started
+            for _, fut in futures:
+                fut.cancel()
+            raise
     return result
 
 

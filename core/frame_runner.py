@@ -245,6 +245,12 @@ def _watch_parent(parent_pid: int) -> None:
             os._exit(1)
 
 
+def process_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of spawned workers that die with this process and load the package under this
+    process's name for it (core/worker_bootstrap.py); for any core code that needs a pool."""
+    return _new_pool(workers)
+
+
 def _new_pool(workers: int) -> ProcessPoolExecutor:
     # the initializer is exec (importable anywhere): it loads the package under this process's
     # name for it before any task is unpickled, then runs _worker_init

@@ -44,7 +44,10 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
         take = scene_take(context.scene)
         state = context.scene.chutescope_calibration
         self._tracker = JobProgress()
-        job = Job(job_entries.calibrate, str(take.file), state.model, on_progress=self._tracker)
+        from ..addon.preferences import job_workers, settings
+
+        job = Job(job_entries.calibrate, str(take.file), state.model, job_workers(0, settings(context)),
+                  on_progress=self._tracker)
         state.status, state.message = "running", ""
         return self.start_job(context, job)
 
