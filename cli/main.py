@@ -554,10 +554,15 @@ def cmd_track(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    names = ("reconstruct", "cpd", "velocity", "fea-read", "keys")
+    names = ("reconstruct", "cpd", "velocity", "fea-read", "keys", "gui")
     if not args.bench_args or args.bench_args[0] not in names:
         raise InputError("name the benchmark: `bench reconstruct [OPTIONS]`, `bench cpd [OPTIONS]`, "
-                         "`bench velocity TAKE [OPTIONS]`, `bench fea-read [OPTIONS]` or `bench keys`")
+                         "`bench velocity TAKE [OPTIONS]`, `bench fea-read [OPTIONS]`, `bench keys` or "
+                         "`bench gui [OPTIONS]`")
+    if args.bench_args[0] == "gui":
+        from ..core.bench.gui_bench import main_bench as gui_bench
+
+        return gui_bench(args.bench_args[1:])
     if args.bench_args[0] == "keys":
         return _bench_keys(args.bench_args[1:])
     if args.bench_args[0] == "cpd":

@@ -2,20 +2,16 @@
 Xvfb with software OpenGL, driven through its UI by tests/gui/driver.py on the demo take.
 Asserts on what the UI showed; the screenshots and figures are kept in the test's folder
 (and copied to $CHUTESCOPE_GUI_KEEP when set)."""
-import json
 import os
 import shutil
-import subprocess
-import sysconfig
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-BLENDER = os.environ.get("CHUTESCOPE_GUI_BLENDER") or shutil.which("blender")
-XVFB_RUN = shutil.which("xvfb-run")
+from chutescope.core.bench.gui_bench import gui_tools, run_gui_driver, table
+
 SCREEN = (1600, 1000)
+BLENDER, XVFB_RUN = gui_tools()
 
 pytestmark = pytest.mark.skipif(not (BLENDER and XVFB_RUN),
                                 reason="needs Debian's blender and xvfb-run (tools/setup.sh installs them)")
@@ -23,29 +19,12 @@ pytestmark = pytest.mark.skipif(not (BLENDER and XVFB_RUN),
 
 @pytest.fixture(scope="module")
 def gui_run(tmp_path_factory):
-    from chutescope.core.synth.uplook import make_uplook_take
-
-    work = tmp_path_factory.mktemp("gui")
-    make_uplook_take(work / "take", width=480, height=300, n_frames=40, seed=0)   # the demo take
-    addons = work / "scripts" / "addons"
-    addons.mkdir(parents=True)
-    (addons / "chutescope").symlink_to(ROOT, target_is_directory=True)
-    out = work / "out"
-    out.mkdir()
-    env = dict(os.environ, CHUTESCOPE_GUI_TAKE=str(work / "take" / "take.toml"), CHUTESCOPE_GUI_OUT=str(out),
-               CHUTESCOPE_GUI_SITE=sysconfig.get_paths()["purelib"], BLENDER_USER_SCRIPTS=str(work / "scripts"),
-               BLENDER_USER_CONFIG=str(work / "config"), LIBGL_ALWAYS_SOFTWARE="1")
-    cmd = [XVFB_RUN, "-a", "-s", f"-screen 0 {SCREEN[0]}x{SCREEN[1]}x24", BLENDER, "--factory-startup",
-           "--enable-event-simulate", "--python", str(ROOT / "tests" / "gui" / "driver.py")]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=420)
-    (out / "blender.log").write_text(proc.stdout + proc.stderr)
-    result_file = out / "result.json"
-    assert result_file.is_file(), f"Blender wrote no result (exit {proc.returncode}):\n{proc.stderr[-3000:]}"
-    result = json.loads(result_file.read_text())
+    result, out = run_gui_driver(tmp_path_factory.mktemp("gui"), screen=SCREEN)
     keep = os.environ.get("CHUTESCOPE_GUI_KEEP")
     if keep:
         shutil.copytree(out, keep, dirs_exist_ok=True)
-    print(json.dumps({k: result.get(k) for k in ("cancel", "reconstruct", "redraw_cost")}, indent=1))
+    if not result.get("error"):
+        print(table(result))
     return result, out
 
 
