@@ -42,6 +42,16 @@ def group_input_identifiers(ng) -> dict[str, str]:
     return {sock.name: sock.identifier for sock in ng.inputs}
 
 
+def show_behind_the_scene(background_image) -> None:
+    """A camera background (the footage) behind the 3D content. Blender 3.4 does not draw a
+    background at depth BACK in the viewport (seen under Xvfb, for clips and images alike): there
+    it is drawn in front, three-quarters opaque, so the points and empties show through."""
+    if bpy.app.version >= (4, 2, 0):
+        background_image.display_depth, background_image.alpha = "BACK", 1.0
+    else:
+        background_image.display_depth, background_image.alpha = "FRONT", 0.75
+
+
 def socket(sockets, name: str):
     """The socket `name` of a node that is in use. Blender 3.x nodes with a data type carry one
     socket of that name per type (Named Attribute's "Attribute", Store Named Attribute's

@@ -7,7 +7,7 @@ from mathutils import Matrix
 from ..core.aligned_footage import prepare_aligned_footage
 from ..core.blender_camera import blender_camera_params, gimbal_animation
 from ..core.take import Take
-from .compat import set_principal_point_px
+from .compat import set_principal_point_px, show_behind_the_scene
 from ..core.timebase import blender_fps
 
 COLLECTION_PREFIX = "ChuteScope "
@@ -158,7 +158,7 @@ def build_take_scene(take: Take, scene: bpy.types.Scene | None = None, *, footag
             bg.source = "MOVIE_CLIP"
             bg.clip = clip
             bg.frame_method = "STRETCH"
-            bg.alpha = 1.0
+            show_behind_the_scene(bg)
             bg.clip_user.use_render_undistorted = True
             data.show_background_images = True
             obj["chutescope_missing_sets"] = footage_info.n_missing

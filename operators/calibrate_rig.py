@@ -2,6 +2,7 @@
 import bpy
 
 from ..addon.job_operator import JobProgress, ModalJobOperator, error_text
+from ..addon.compat import show_behind_the_scene
 from ..addon.jobs import Cancelled, Job
 from ..core import job_entries
 from ..addon.take_cache import scene_take
@@ -124,6 +125,7 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
                     overlay.clip = bpy.data.movieclips.load(str(first[name]))
                     overlay.clip.name = f"{name}:detections"
                     overlay.frame_method = "STRETCH"
+                    show_behind_the_scene(overlay)
                 overlay.clip.frame_start = 0
                 overlay.show_background_image = True
                 obj.data.show_background_images = True

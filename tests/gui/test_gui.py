@@ -82,3 +82,6 @@ def test_screenshots_show_the_window(gui_run):
         image = np.asarray(Image.open(out / name).convert("RGB"), dtype=float)
         assert image.shape[:2] == (SCREEN[1], SCREEN[0])
         assert image.std() > 10   # drawn, not a blank frame
+    # looking through cam1, the middle of the view is the footage (the canopy), not a plain frame
+    view = np.asarray(Image.open(out / "look_through_cam1.png").convert("L"), dtype=float)
+    assert view[380:620, 500:820].std() > 20
