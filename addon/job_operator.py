@@ -105,6 +105,7 @@ class TakeOperator:
 # the job of each step now running (its state's path, e.g. "chutescope_reconstruction"),
 # so that the panel's Cancel button reaches it
 RUNNING_JOBS: dict[str, object] = {}
+LAST_JOBS: dict[str, object] = {}    # the latest job of each step, running or not (for its figures)
 TICK_S = 0.05   # the modal timer: frequent enough to see the UI's own stalls (goal < 100 ms)
 
 
@@ -141,7 +142,7 @@ class ModalJobOperator:
         if bpy.app.background:
             return self.finish_job(context, job.run_blocking())
         self._job = job.start()
-        RUNNING_JOBS[self.job_state(context).path_from_id()] = job
+        RUNNING_JOBS[self.job_state(context).path_from_id()] = LAST_JOBS[self.job_state(context).path_from_id()] = job
         general = context.scene.chutescope
         general.job_label, general.job_ticks, general.job_max_tick_gap_ms = self.job_label, 0, 0.0
         general.job_max_handler_ms = 0.0

@@ -71,8 +71,9 @@ def table(result: dict) -> str:
         r = result["redraw_cost"][key]
         lines.append(f"{label:36s} {r['max_gap_ms']:15.0f} {r['ticks']:6d} {'—':>17s}")
     c = result["cancel"]
-    lines.append(f"Esc seen by the operator after {c['esc_seen_s']:.2f} s; the job ended {c['esc_to_end_s']:.2f} s "
-                 f"after Esc with {c['frames_kept']} frames kept ({c['frames_at_esc_seen']} when Esc was seen)")
+    seen = "?" if c.get("esc_seen_s") is None else f"{c['esc_seen_s']:.2f}"
+    lines.append(f"Esc seen by the operator after {seen} s; the job ended {c['esc_to_end_s']:.2f} s after Esc with "
+                 f"{c['frames_kept']} frames kept ({c.get('frames_at_esc_seen') or '?'} when Esc was seen)")
     return "\n".join(lines)
 
 

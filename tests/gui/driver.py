@@ -190,13 +190,18 @@ def reconstruct_then_cancel():
             watch["frames_at_esc"] = done
             return 0.05
         if watch["pressed"] and "esc_seen_s" not in watch:
-            from chutescope.addon.job_operator import RUNNING_JOBS
-            job = RUNNING_JOBS.get("chutescope_reconstruction")
+            from chutescope.addon.job_operator import LAST_JOBS
+            job = LAST_JOBS.get("chutescope_reconstruction")
             if job is not None and job._cancelled_at is not None:   # the operator got the Esc
                 watch["esc_seen_s"] = job._cancelled_at - watch["pressed"]
                 watch["frames_at_esc_seen"] = len(finished_frames())
         if state.status == "running":
             return 0.05
+        if "esc_seen_s" not in watch:   # the job ended before this callback saw the Esc arrive
+            from chutescope.addon.job_operator import LAST_JOBS
+            job = LAST_JOBS.get("chutescope_reconstruction")
+            if job is not None and job._cancelled_at is not None:
+                watch["esc_seen_s"] = job._cancelled_at - watch["pressed"]
         gaps.running = False
         general = bpy.context.scene.chutescope
         result["cancel"] = {"operator_max_gap_ms": general.job_max_tick_gap_ms, "probe_max_gap_ms": gaps.max_ms,
