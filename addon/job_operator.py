@@ -139,6 +139,12 @@ class ModalJobOperator:
         return text or f"{self._job.done_units} steps done"
 
     def start_job(self, context, job):
+        step = self.job_state(context).path_from_id()
+        running = RUNNING_JOBS.get(step)
+        if running is not None and not running.finished:
+            # two jobs of one step would write the same files; the running one keeps its state
+            self.report({"ERROR"}, "This step is already running: wait for it, or cancel it first")
+            return {"CANCELLED"}
         if bpy.app.background:
             return self.finish_job(context, job.run_blocking())
         self._job = job.start()

@@ -186,7 +186,23 @@ CLASSES = (ChuteScopeSceneState, ChuteScopeCameraResult, ChuteScopeCalibrationSt
            ChuteScopeExportState)
 
 
+STEP_STATES = ("chutescope_calibration", "chutescope_reconstruction", "chutescope_tracking", "chutescope_products",
+               "chutescope_fea", "chutescope_export")
+
+
+@bpy.app.handlers.persistent
+def _no_job_survives_a_file_load(_dummy):
+    """A step saved while its job ran shows "running" in the file; no job runs after a load."""
+    for scene in bpy.data.scenes:
+        for step in STEP_STATES:
+            state = getattr(scene, step, None)
+            if state is not None and state.status == "running":
+                state.status, state.progress = "cancelled", ""
+                state.message = "The file was saved while this step ran; its finished frames are kept: run it again"
+
+
 def register():
+    bpy.app.handlers.load_post.append(_no_job_survives_a_file_load)
     bpy.types.Scene.chutescope = bpy.props.PointerProperty(type=ChuteScopeSceneState)
     bpy.types.Scene.chutescope_calibration = bpy.props.PointerProperty(type=ChuteScopeCalibrationState)
     bpy.types.Scene.chutescope_reconstruction = bpy.props.PointerProperty(type=ChuteScopeReconstructionState)
@@ -197,6 +213,8 @@ def register():
 
 
 def unregister():
+    if _no_job_survives_a_file_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_no_job_survives_a_file_load)
     del bpy.types.Scene.chutescope_export
     del bpy.types.Scene.chutescope_fea
     del bpy.types.Scene.chutescope_products

@@ -401,3 +401,26 @@ def test_build_time_500_frames(clean_blend):
 @pytest.mark.slow
 def test_build_time_5000_frames(clean_blend):
     _build_timing(5000, 3000)
+
+
+def test_a_step_already_running_is_not_started_twice(clean_blend, small_take, fake_reconstruct_job, monkeypatch):
+    from chutescope.addon import job_operator
+    from chutescope.addon.scene_builder import build_take_scene
+
+    class Running:
+        finished = False
+
+    build_take_scene(small_take, bpy.context.scene, footage=False)
+    monkeypatch.setitem(job_operator.RUNNING_JOBS, "chutescope_reconstruction", Running())
+    with pytest.raises(RuntimeError, match="already running"):
+        bpy.ops.chutescope.reconstruct()
+    assert "frames" not in fake_reconstruct_job   # the job was never run
+
+
+def test_a_file_saved_while_a_step_ran_opens_without_a_running_step(clean_blend, tmp_path):
+    state = bpy.context.scene.chutescope_reconstruction
+    state.status, state.progress = "running", "3/40 frames"
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "running.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "running.blend"))
+    state = bpy.context.scene.chutescope_reconstruction
+    assert state.status == "cancelled" and state.progress == "" and "saved while this step ran" in state.message
