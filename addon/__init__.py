@@ -44,6 +44,10 @@ def register():
 
 
 def unregister():
+    if _registered and _registered[-1] is not preferences:   # the full add-on: no job outlives it
+        from .job_operator import stop_all_jobs
+
+        stop_all_jobs()
     while _registered:
         module = _registered.pop()
         if hasattr(module, "unregister"):

@@ -47,6 +47,8 @@ def job_failed(operator, state, job, action: str) -> set | None:
     if isinstance(job.error, ImportError):
         return fail(operator, state, f"{action} is not available: {job.error}")
     if job.error is not None:
+        if getattr(job, "remote_traceback", ""):
+            print(f"ChuteScope: {action} failed in its job process:\n{job.remote_traceback}")
         return fail(operator, state, error_text(job.error), f"{action} failed: ")
     return None
 
@@ -58,6 +60,7 @@ class JobProgress:
     def __init__(self):
         self.text = ""
         self.done = self.total = None
+        self.frames_done = 0      # batches of frames reported without a total
         self._first = None        # (time, done) of the first count: the rate excludes start-up
 
     def __call__(self, *args, **kwargs):
@@ -65,6 +68,9 @@ class JobProgress:
         words = [a for a in args if isinstance(a, str)] + [str(v) for v in kwargs.values() if isinstance(v, str)]
         if len(numbers) >= 2:
             self._count(int(numbers[0]), int(numbers[1]))
+        elif len(numbers) == 1 and not kwargs:   # a batch of n more frames done, total unknown
+            self.frames_done += int(numbers[0])
+            self.text = f"{self.frames_done} frames done"
         elif isinstance(kwargs.get("done"), int) and isinstance(kwargs.get("total"), int):
             self._count(kwargs["done"], kwargs["total"])
         if words:
@@ -92,40 +98,62 @@ def _duration(seconds: float) -> str:
 
 
 class TakeOperator:
-    """Mixin: the operator needs an imported, readable take (greyed out with the reason)."""
+    """Mixin: the operator needs an imported, readable take, and its step must not be running
+    already (greyed out with the reason)."""
 
     @classmethod
     def poll(cls, context):
-        reason = take_unavailable(context)
+        reason = take_unavailable(context) or step_running(context, getattr(cls, "job_step", ""))
         if reason:
             cls.poll_message_set(reason)
         return reason is None
 
 
-# the job of each step now running (its state's path, e.g. "chutescope_reconstruction"),
-# so that the panel's Cancel button reaches it
-RUNNING_JOBS: dict[str, object] = {}
+# the jobs now running, by (scene, step) (the step: its state's scene property, e.g.
+# "chutescope_reconstruction"), so that the panel's Cancel button reaches its own scene's job
+RUNNING_JOBS: dict[tuple[int, str], object] = {}
 LAST_JOBS: dict[str, object] = {}    # the latest job of each step, running or not (for its figures)
 TICK_S = 0.05   # the modal timer: frequent enough to see the UI's own stalls (goal < 100 ms)
 
 
+def job_key(scene, step: str) -> tuple[int, str]:
+    return scene.as_pointer(), step
+
+
+def step_running(context, step: str) -> str | None:
+    """Why the step cannot start now (its job is running in this scene), or None."""
+    job = RUNNING_JOBS.get(job_key(context.scene, step)) if step else None
+    if job is not None and not job.finished:
+        return "This step is running: wait for it, or cancel it first"
+    return None
+
+
+def stop_all_jobs() -> None:
+    """Kill every running job (the add-on is unregistered, or another file is loaded)."""
+    for job in list(RUNNING_JOBS.values()):
+        job.terminate()
+    RUNNING_JOBS.clear()
+
+
 class ModalJobOperator:
-    """Mixin running a Job: start_job() from execute(); the subclass gives job_state(context)
-    (its property group, with a `progress` string), job_label for the status bar, and
-    finish_job(context, job), called once the job has ended (with its result or error); it
-    may give on_tick(context), called on every timer tick while the job runs, to show the
-    results so far. The longest gap between ticks is kept in scene.chutescope: what the user
-    felt as a frozen UI."""
+    """Mixin running a Job: start_job() from execute(); the subclass gives job_step (its
+    state's scene property; the state has status, message and progress strings), job_label
+    for the status bar, and finish_job(context, job), called once the job has ended (with its
+    result or error); it may give on_tick(context), called on every timer tick while the job
+    runs, to show the results so far. The longest gap between ticks is kept in
+    scene.chutescope: what the user felt as a frozen UI."""
 
     job_label = "working"
+    job_step = ""
 
     _job = None
     _timer = None
     _tracker = None
     _last_tick = None
+    _key = None
 
     def job_state(self, context):
-        raise NotImplementedError
+        return getattr(context.scene, self.job_step)
 
     def finish_job(self, context, job):
         raise NotImplementedError
@@ -139,16 +167,18 @@ class ModalJobOperator:
         return text or f"{self._job.done_units} steps done"
 
     def start_job(self, context, job):
-        step = self.job_state(context).path_from_id()
-        running = RUNNING_JOBS.get(step)
-        if running is not None and not running.finished:
-            # two jobs of one step would write the same files; the running one keeps its state
-            self.report({"ERROR"}, "This step is already running: wait for it, or cancel it first")
+        reason = step_running(context, self.job_step)
+        if reason:  # two jobs of one step would write the same files; the running one keeps its state
+            self.report({"ERROR"}, reason)
             return {"CANCELLED"}
         if bpy.app.background:
             return self.finish_job(context, job.run_blocking())
-        self._job = job.start()
-        RUNNING_JOBS[self.job_state(context).path_from_id()] = LAST_JOBS[self.job_state(context).path_from_id()] = job
+        try:
+            self._job = job.start()
+        except Exception as exc:  # no process could start (resources): say so, nothing runs
+            return fail(self, self.job_state(context), error_text(exc), f"{self.job_label} could not start: ")
+        self._key = job_key(context.scene, self.job_step)
+        RUNNING_JOBS[self._key] = LAST_JOBS[self.job_step] = job
         general = context.scene.chutescope
         general.job_label, general.job_ticks, general.job_max_tick_gap_ms = self.job_label, 0, 0.0
         general.job_max_handler_ms = 0.0
@@ -169,8 +199,8 @@ class ModalJobOperator:
         t0 = time.perf_counter()
         try:
             return self._modal(context, event)
-        except Exception as exc:  # a bug here must not leave the step "running" forever
-            self._job.cancel()
+        except Exception as exc:  # a bug here must not leave the step "running", or its job unwatched
+            self._job.terminate()
             self._end(context)
             return fail(self, self.job_state(context), error_text(exc), f"{self.job_label} stopped: ")
         finally:
@@ -178,10 +208,20 @@ class ModalJobOperator:
                 general = context.scene.chutescope
                 general.job_max_handler_ms = max(general.job_max_handler_ms, 1000.0 * (time.perf_counter() - t0))
 
+    def cancel(self, context):
+        """Blender drops the modal handler (another file loaded, the window closed): stop the job."""
+        if self._job is not None:
+            self._job.terminate()
+        self._end(context)
+
     def _end(self, context) -> None:
+        if self._timer is None:
+            return
         context.window_manager.event_timer_remove(self._timer)
-        RUNNING_JOBS.pop(self.job_state(context).path_from_id(), None)
-        context.workspace.status_text_set(None)
+        self._timer = None
+        RUNNING_JOBS.pop(self._key, None)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
 
     def _modal(self, context, event):
         state = self.job_state(context)
@@ -190,12 +230,13 @@ class ModalJobOperator:
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         self._record_tick(context)
+        self._job.poll()
         progress = self.progress_text() + (" — cancelling" if self._job.cancelling else "")
         new_text = progress != state.progress
         if new_text:
             state.progress = progress
             context.workspace.status_text_set(f"ChuteScope: {self.job_label} — {progress} (Esc to cancel)")
-        changed = self.on_tick(context) if not self._job.finished else False
+        changed = self._live_update(context) if not self._job.finished else False
         # redraw only what changed: the sidebar when the progress did, the viewport when the
         # results did (a redraw is the costliest thing the main thread does while a job runs)
         for area in context.screen.areas if context.screen else ():
@@ -207,3 +248,13 @@ class ModalJobOperator:
             return {"PASS_THROUGH"}
         self._end(context)
         return self.finish_job(context, self._job)
+
+    def _live_update(self, context) -> bool:
+        """on_tick, which shows results early: a failure there turns it off, never the job."""
+        try:
+            return self.on_tick(context)
+        except Exception as exc:
+            self.report({"WARNING"}, f"the results so far cannot be shown ({error_text(exc)}); "
+                                     "they will be when the job ends")
+            self.on_tick = lambda context: False
+            return False

@@ -88,14 +88,14 @@ class ProcessJob:
         return self
 
     def poll(self) -> None:
-        """Deliver the progress the job sent, and notice its end."""
+        """Deliver the progress the job sent, and notice its end (call it on every tick)."""
         if self._ended or self._proc is None:
             return
-        alive = self._proc.is_alive()   # read first: messages sent before it ended are in the pipe
+        alive = self._proc.is_alive()   # read first: what it sent before it ended is in the pipe
         while not self._ended:
             try:
-                message = self._messages.get(timeout=0.5) if not alive else self._messages.get_nowait()
-            except queue_module.Empty:
+                message = self._messages.get_nowait()
+            except (queue_module.Empty, EOFError, OSError):   # nothing more, or a half-written last message
                 break
             self._handle(message)
         if self._ended:
@@ -106,9 +106,8 @@ class ProcessJob:
                 "Blender's console output says why")
             self._finish()
         elif self._cancelled_at is not None and time.monotonic() - self._cancelled_at > KILL_AFTER_S:
-            self._proc.kill()
+            self.terminate()
             self.error = Cancelled()
-            self._finish()
 
     def _handle(self, message) -> None:
         kind = message[0]
@@ -124,22 +123,37 @@ class ProcessJob:
             self._finish()
 
     def _finish(self) -> None:
+        # no join here (it would block the UI while the child tears down): the process is
+        # reaped by is_alive() later, and killed at exit if it is still there
         self._ended = True
-        self._proc.join(5)
+        self._messages.close()
+
+    def terminate(self) -> None:
+        """Kill the job's process now (what it finished is kept: its files are written whole)."""
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(2)
+        if not self._ended and self._proc is not None:
+            self.error = self.error or Cancelled()
+            self._finish()
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
 
     def cancel(self) -> None:
         if self._cancelled_at is None:
             self._cancelled_at = time.monotonic()
-        if self._proc is not None:
+        if self._proc is not None and not self._ended:
             self._cancel.set()
 
     @property
     def cancelling(self) -> bool:
-        return self._cancelled_at is not None and not self.finished
+        return self._cancelled_at is not None and not self._ended
 
     @property
     def finished(self) -> bool:
-        self.poll()
+        """The job has ended (poll() notices it)."""
         return self._ended or self._proc is None
 
     def run_blocking(self) -> "ProcessJob":
@@ -164,9 +178,6 @@ class ProcessJob:
 
 
 def terminate_running(jobs) -> None:
-    """Kill jobs still running (the application is closing)."""
+    """Kill the processes of these jobs that are still there (the application is closing)."""
     for job in jobs:
-        proc = getattr(job, "_proc", None)
-        if proc is not None and proc.is_alive():
-            proc.kill()
-            proc.join(2)
+        job.terminate()

@@ -1,7 +1,7 @@
 """Calibrate Rig: fit the rig from the take's board footage and update the cameras in place."""
 import bpy
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, error_text
+from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, step_running
 from ..addon.compat import show_behind_the_scene
 from ..addon.jobs import Cancelled, Job
 from ..core import job_entries
@@ -31,12 +31,11 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
     bl_options = {"REGISTER"}
     job_label = "calibrating rig"
 
-    def job_state(self, context):
-        return context.scene.chutescope_calibration
+    job_step = "chutescope_calibration"
 
     @classmethod
     def poll(cls, context):
-        reason = calibration_unavailable(context)
+        reason = calibration_unavailable(context) or step_running(context, cls.job_step)
         if reason:
             cls.poll_message_set(reason)
         return reason is None

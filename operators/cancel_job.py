@@ -1,7 +1,7 @@
 """Cancel: stop the running job of a step (as Esc does), keeping what it finished."""
 import bpy
 
-from ..addon.job_operator import RUNNING_JOBS
+from ..addon.job_operator import RUNNING_JOBS, job_key
 
 
 class CHUTESCOPE_OT_cancel_job(bpy.types.Operator):
@@ -14,7 +14,7 @@ class CHUTESCOPE_OT_cancel_job(bpy.types.Operator):
     step: bpy.props.StringProperty(name="Step", description="The step's scene property, e.g. chutescope_reconstruction")
 
     def execute(self, context):
-        job = RUNNING_JOBS.get(self.step)
+        job = RUNNING_JOBS.get(job_key(context.scene, self.step))
         state = getattr(context.scene, self.step, None)
         if job is None:
             # a state saved while running, or a job that ended a moment ago: nothing to stop

@@ -23,8 +23,7 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
                                                description="Only the frame set shown now (otherwise every "
                                                            "reconstructed frame set)")
 
-    def job_state(self, context):
-        return context.scene.chutescope_export
+    job_step = "chutescope_export"
 
     def invoke(self, context, event):
         if not self.directory:

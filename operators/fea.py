@@ -9,7 +9,7 @@ import os
 import bpy
 import numpy as np
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, fail, job_failed
+from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, fail, job_failed, step_running
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
 from ..core import job_entries
@@ -52,13 +52,12 @@ class CHUTESCOPE_OT_overlay_fea(ModalJobOperator, bpy.types.Operator):
     def poll(cls, context):
         from ..addon.fea_overlay import overlay_unavailable
 
-        reason = overlay_unavailable(context)
+        reason = overlay_unavailable(context) or step_running(context, cls.job_step)
         if reason:
             cls.poll_message_set(reason)
         return reason is None
 
-    def job_state(self, context):
-        return context.scene.chutescope_fea
+    job_step = "chutescope_fea"
 
     def execute(self, context):
         state = context.scene.chutescope_fea

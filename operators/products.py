@@ -89,8 +89,7 @@ class CHUTESCOPE_OT_run_products(TakeOperator, ModalJobOperator, bpy.types.Opera
     bl_options = {"REGISTER"}
     job_label = "computing the products"
 
-    def job_state(self, context):
-        return context.scene.chutescope_products
+    job_step = "chutescope_products"
 
     def execute(self, context):
         state = context.scene.chutescope_products

@@ -85,8 +85,7 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
     bl_options = {"REGISTER"}
     job_label = "reconstructing"
 
-    def job_state(self, context):
-        return context.scene.chutescope_reconstruction
+    job_step = "chutescope_reconstruction"
 
     def execute(self, context):
         state = context.scene.chutescope_reconstruction

@@ -103,8 +103,7 @@ class _TrackingJob(TakeOperator, ModalJobOperator):
 
     bl_options = {"REGISTER"}
 
-    def job_state(self, context):
-        return context.scene.chutescope_tracking
+    job_step = "chutescope_tracking"
 
     def make_job(self, context, take, state):
         raise NotImplementedError

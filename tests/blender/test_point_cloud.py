@@ -411,9 +411,10 @@ def test_a_step_already_running_is_not_started_twice(clean_blend, small_take, fa
         finished = False
 
     build_take_scene(small_take, bpy.context.scene, footage=False)
-    monkeypatch.setitem(job_operator.RUNNING_JOBS, "chutescope_reconstruction", Running())
-    with pytest.raises(RuntimeError, match="already running"):
-        bpy.ops.chutescope.reconstruct()
+    key = job_operator.job_key(bpy.context.scene, "chutescope_reconstruction")
+    monkeypatch.setitem(job_operator.RUNNING_JOBS, key, Running())
+    assert not bpy.ops.chutescope.reconstruct.poll()     # greyed out, with the reason
+    assert job_operator.step_running(bpy.context, "chutescope_reconstruction").startswith("This step is running")
     assert "frames" not in fake_reconstruct_job   # the job was never run
 
 

@@ -21,6 +21,7 @@ def _wait(job, timeout=60.0):
     while not job.finished:
         assert time.monotonic() - t0 < timeout, "the job never ended"
         time.sleep(0.02)
+        job.poll()
     return job
 
 
@@ -45,6 +46,17 @@ def test_cancel_stops_the_job_at_its_next_progress_call():
     t0 = time.monotonic()
     _wait(job)
     assert isinstance(job.error, Cancelled) and time.monotonic() - t0 < 5.0
+
+
+def test_terminate_kills_a_job_that_never_calls_back():
+    job = ProcessJob(run_frames, time.sleep, [30], workers=1).start()   # one 30 s frame, no call back
+    t0 = time.monotonic()
+    while job.done_units == 0:        # it is in its frame now
+        assert time.monotonic() - t0 < 30
+        time.sleep(0.05)
+        job.poll()
+    job.terminate()
+    assert job.finished and isinstance(job.error, Cancelled) and not job.alive
 
 
 def test_the_same_job_runs_blocking_in_this_process():
@@ -73,6 +85,7 @@ def test_workers_load_the_package_under_blenders_extension_name(tmp_path):
             job = ProcessJob(run_frames, blender_fps, [24, 25], workers=2).start()
             while not job.finished:
                 time.sleep(0.05)
+                job.poll()
             print("POOL", sorted(pool.results), pool.failed, "JOB", job.error, sorted(job.result.results))
     """))
     # -S: no site-packages .pth, so nothing imports the checkout as `chutescope` behind our back
