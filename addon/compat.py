@@ -60,13 +60,6 @@ def socket(sockets, name: str):
     return next((s for s in matching if s.enabled), matching[0])
 
 
-def new_geometry_nodes_modifier(obj, name: str, ng):
-    """A Geometry Nodes modifier running `ng` on `obj`."""
-    mod = obj.modifiers.new(name, "NODES")
-    mod.node_group = ng
-    return mod
-
-
 def drop_multiprocessing_main_alias() -> None:
     """Import multiprocessing now and drop the `__mp_main__` alias it makes of `__main__`.
 

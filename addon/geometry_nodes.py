@@ -68,7 +68,7 @@ def indexed_value(nodes, links, index_socket, value_sockets, location):
         is_i = nodes.new("FunctionNodeCompare")
         is_i.data_type, is_i.operation = "INT", "EQUAL"
         is_i.location = (x, y - 160 * i)
-        links.new(index_socket, is_i.inputs[2])  # the INT A, B pair follows the FLOAT and VECTOR ones
+        links.new(index_socket, is_i.inputs[2])  # the INT A, B pair: after the FLOAT pair, before the VECTOR one
         is_i.inputs[3].default_value = i
         term = nodes.new("ShaderNodeMath")
         term.operation = "MULTIPLY"

@@ -10,9 +10,10 @@ from types import SimpleNamespace
 import bpy
 
 from ..core.sift_options import SiftOptions
+from ..core.worker_bootstrap import PACKAGE
 
 # the add-on's module name: "chutescope" as a legacy add-on, "bl_ext.<repo>.chutescope" as an extension
-ADDON_ID = __package__.rpartition(".")[0]
+ADDON_ID = PACKAGE
 
 # import name -> distribution name, for the packages the core imports (numpy comes with Blender)
 DEPENDENCIES = {
@@ -93,10 +94,9 @@ def job_workers(step_workers: int, prefs) -> int | None:
         return step_workers or prefs.workers
     if bpy.app.background:
         return None
-    import os
+    from ..core.frame_runner import usable_cpus
 
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cpus - 1)
+    return max(1, usable_cpus() - 1)
 
 
 def _as_typed(value: float) -> float:

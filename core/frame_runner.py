@@ -153,7 +153,7 @@ def run_frames(task: FrameTask, frames: Iterable[int], *, is_done: Callable[[int
             _run_inline(task, todo, tally)
         else:
             _check_picklable(task)
-            _run_pool(task, todo, min(workers or _usable_cpus(), len(todo)), tally)
+            _run_pool(task, todo, min(workers or usable_cpus(), len(todo)), tally)
     return RunSummary(total=len(ordered), done=len(tally.results), skipped=len(ordered) - len(todo),
                       failed=sorted(tally.failed), seconds=time.monotonic() - t0,
                       results=dict(sorted(tally.results.items())), label=label)
@@ -198,7 +198,7 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _usable_cpus() -> int:
+def usable_cpus() -> int:
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0)) or 1
     return os.cpu_count() or 1
@@ -248,10 +248,6 @@ def _watch_parent(parent_pid: int) -> None:
 def process_pool(workers: int) -> ProcessPoolExecutor:
     """A pool of spawned workers that die with this process and load the package under this
     process's name for it (core/worker_bootstrap.py); for any core code that needs a pool."""
-    return _new_pool(workers)
-
-
-def _new_pool(workers: int) -> ProcessPoolExecutor:
     # the initializer is exec (importable anywhere): it loads the package under this process's
     # name for it before any task is unpickled, then runs _worker_init
     init = bootstrap_code(f"from {PACKAGE}.core.frame_runner import _worker_init; _worker_init({os.getpid()})")
@@ -292,7 +288,7 @@ def _run_pool(task, todo, workers: int, tally: _Tally) -> None:
 def _pool_pass(task, pending: deque, workers: int, tally: _Tally) -> list[int]:
     """Run pending frames in one pool until they are done or the pool breaks; then return the
     frames the broken pool held (not known good or bad yet)."""
-    pool = _new_pool(workers)
+    pool = process_pool(workers)
     inflight: dict = {}
     suspects: list[int] = []
     try:
@@ -344,7 +340,7 @@ def _isolate(task, suspects: list[int], workers: int, tally: _Tally) -> None:
             for lane in range(len(lanes)):
                 if queue and lane not in used:
                     if lanes[lane] is None:
-                        lanes[lane] = _new_pool(1)
+                        lanes[lane] = process_pool(1)
                     frame = queue.popleft()
                     busy[lanes[lane].submit(task, frame)] = (lane, frame)
             done, _ = wait(busy, return_when=FIRST_COMPLETED)

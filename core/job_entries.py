@@ -62,11 +62,4 @@ def fea_overlay(take_file: str, mesh_path: str, units: str, align: str, kind: st
 def export_clouds(clouds_dir: str, out_dir: str, frames: list[int], world_frame: str, progress=None):
     from .ply_export import export_clouds as export
 
-    written = []
-    for i, k in enumerate(frames):
-        if progress is not None:
-            progress(i, len(frames))
-        written += export(clouds_dir, out_dir, frames=[k], world_frame=world_frame)
-    if progress is not None:
-        progress(len(frames), len(frames))
-    return [str(p) for p in written]
+    return [str(p) for p in export(clouds_dir, out_dir, frames=frames, world_frame=world_frame, progress=progress)]

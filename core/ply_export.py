@@ -54,15 +54,20 @@ def read_cloud_ply(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def export_clouds(clouds_dir: str | Path, out_dir: str | Path, *, frames=None, kinds=KINDS,
-                  world_frame: str = "") -> list[Path]:
-    """Every finished frame (or `frames`) of clouds_dir as PLY files in out_dir."""
+                  world_frame: str = "", progress=None) -> list[Path]:
+    """Every finished frame (or `frames`) of clouds_dir as PLY files in out_dir;
+    progress(done, total) before each frame and after the last."""
     todo = finished_frames(clouds_dir) if frames is None else list(frames)
     written = []
-    for k in todo:
+    for i, k in enumerate(todo):
+        if progress is not None:
+            progress(i, len(todo))
         fc = read_frame_clouds(frame_file(clouds_dir, k))
         for kind in kinds:
             comments = [f"chutescope frame {k} kind {kind}", f"time_s {fc.meta.get('time_s', '')}"]
             if world_frame:
                 comments.append(f"world frame: {world_frame}")
             written.append(write_cloud_ply(Path(out_dir) / ply_name(k, kind), fc.clouds[kind], comments))
+    if progress is not None:
+        progress(len(todo), len(todo))
     return written

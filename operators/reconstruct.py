@@ -43,12 +43,11 @@ class LiveClouds:
     LIVE_PERIOD_S = 0.5
     last = None   # the latest run's, for its figures
 
-    def __init__(self, take_root):
+    def __init__(self, take):
         from ..core.reconstruct_job import clouds_dir
-        from ..core.take import load_take
 
-        self.clouds_dir = clouds_dir(load_take(take_root))
-        self.take_root = take_root
+        self.clouds_dir = clouds_dir(take)
+        self.take_root = take.root
         self.shown = None
         self.next_check = 0.0
         self.updates, self.max_update_ms = 0, 0.0   # what the live display cost the main thread
@@ -114,7 +113,7 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
         config.options.sift = sift_options(prefs)
         workers = job_workers(state.workers, prefs)
         self._tracker = JobProgress()
-        self._live = LiveClouds.last = LiveClouds(take.root)
+        self._live = LiveClouds.last = LiveClouds(take)
         job = Job(job_entries.reconstruct, str(take.root), frames, workers, prefs.scheduler or None, config,
                   on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""

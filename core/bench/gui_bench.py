@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sysconfig
 import tempfile
@@ -51,11 +52,18 @@ def run_gui_driver(work: Path, *, screen=(1600, 1000), frames: int = 40, timeout
                BLENDER_USER_CONFIG=str(work / "config"), LIBGL_ALWAYS_SOFTWARE="1")
     cmd = [xvfb_run, "-a", "-s", f"-screen 0 {screen[0]}x{screen[1]}x24", blender, "--factory-startup",
            "--enable-event-simulate", "--python", str(DRIVER)]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s)
-    (out / "blender.log").write_text(proc.stdout + proc.stderr)
+    # its own session: on a timeout the whole group (xvfb-run, Xvfb, Blender) goes, not the shell alone
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+    (out / "blender.log").write_text(stdout + stderr)
     result_file = out / "result.json"
     if not result_file.is_file():
-        raise ChuteScopeError(f"Blender wrote no result (exit code {proc.returncode}): {proc.stderr[-2000:]}",
+        raise ChuteScopeError(f"Blender wrote no result (exit code {proc.returncode}): {stderr[-2000:]}",
                               path=out / "blender.log")
     return json.loads(result_file.read_text()), out
 
