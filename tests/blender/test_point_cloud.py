@@ -425,3 +425,30 @@ def test_a_file_saved_while_a_step_ran_opens_without_a_running_step(clean_blend,
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "running.blend"))
     state = bpy.context.scene.chutescope_reconstruction
     assert state.status == "cancelled" and state.progress == "" and "saved while this step ran" in state.message
+
+
+def test_export_panel_writes_the_clouds_as_ply(clean_blend, small_take, tmp_path):
+    from chutescope.addon.scene_builder import build_take_scene
+    from chutescope.core.ply_export import read_cloud_ply
+
+    scene = bpy.context.scene
+    build_take_scene(small_take, scene, footage=False)
+    _write_clouds(small_take.root, frames=[1, 2])
+    out = tmp_path / "ply"
+    assert bpy.ops.chutescope.export_clouds(directory=str(out)) == {"FINISHED"}
+    assert sorted(p.name for p in out.glob("*.ply")) == [
+        "frame_000001_pairwise.ply", "frame_000001_triplet.ply", "frame_000002_pairwise.ply",
+        "frame_000002_triplet.ply"]
+    assert len(read_cloud_ply(out / "frame_000002_pairwise.ply")["x"]) == _count(2, "pairwise")
+    state = scene.chutescope_export
+    assert state.status == "done" and "4 PLY files" in state.message
+    scene.frame_set(7)   # no clouds there
+    with pytest.raises(RuntimeError, match="no reconstructed clouds for frame set 7"):
+        bpy.ops.chutescope.export_clouds(directory=str(out), current_frame_only=True)
+
+
+def test_cancel_with_no_job_running_clears_a_stale_running_state(clean_blend):
+    state = bpy.context.scene.chutescope_reconstruction
+    state.status = "running"
+    assert bpy.ops.chutescope.cancel_job(step="chutescope_reconstruction") == {"CANCELLED"}
+    assert state.status == "cancelled" and "No job of this step was running" in state.message
