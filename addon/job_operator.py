@@ -77,7 +77,8 @@ class JobProgress:
             self.text = (self._count_text() + " " if self.done is not None else "") + words[0]
 
     def _count(self, done: int, total: int) -> None:
-        if self._first is None or done < self._first[1]:
+        # a new stage (another total, or the count going back) starts its own rate
+        if self._first is None or total != self.total or done < (self.done or 0):
             self._first = (time.monotonic(), done)
         self.done, self.total = done, total
         self.text = self._count_text()
