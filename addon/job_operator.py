@@ -1,7 +1,7 @@
 """What every ChuteScope operator that runs a core job shares: the poll on the scene's take,
-the progress callback handed to the core, the error text shown to the user, and the modal
-loop that polls the worker thread (addon/jobs.py) on a timer — or runs the job blocking
-under `blender -b`, where timers never fire."""
+the progress status line, the error text shown to the user, and the modal loop that polls
+the job's process (addon/jobs.py) on a timer — or runs the job blocking under `blender -b`,
+where timers never fire."""
 from __future__ import annotations
 
 import time
@@ -35,13 +35,14 @@ def fail(operator, state, msg: str, prefix: str = "") -> set:
     return {"CANCELLED"}
 
 
-def job_failed(operator, state, job, action: str) -> set | None:
-    """The operator's result when the job did not succeed (cancelled, the core unavailable,
-    or an error; `action` names the step in the message), None when it did."""
+def job_failed(operator, state, job, action: str, cancelled: str = "Cancelled") -> set | None:
+    """The operator's result when the job did not succeed (cancelled, with the message
+    `cancelled`; the core unavailable; or an error: `action` names the step in the message),
+    None when it did."""
     from .jobs import Cancelled
 
     if isinstance(job.error, Cancelled):
-        state.status, state.message = "cancelled", "Cancelled"
+        state.status, state.message = "cancelled", cancelled
         operator.report({"WARNING"}, state.message)
         return {"CANCELLED"}
     if isinstance(job.error, ImportError):

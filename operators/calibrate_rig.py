@@ -1,9 +1,9 @@
 """Calibrate Rig: fit the rig from the take's board footage and update the cameras in place."""
 import bpy
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, step_running
+from ..addon.job_operator import JobProgress, ModalJobOperator, job_failed, step_running
 from ..addon.compat import show_behind_the_scene
-from ..addon.jobs import Cancelled, Job
+from ..addon.jobs import Job
 from ..core import job_entries
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
@@ -55,15 +55,9 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
         from ..addon.scene_builder import apply_camera, take_cameras
 
         state = context.scene.chutescope_calibration
-        if isinstance(job.error, Cancelled):
-            state.status, state.message = "cancelled", "Cancelled; nothing was changed"
-            self.report({"WARNING"}, state.message)
-            return {"CANCELLED"}
-        if job.error is not None:
-            msg = error_text(job.error)
-            state.status, state.message = "failed", msg
-            self.report({"ERROR"}, f"Calibrate Rig failed: {msg}")
-            return {"CANCELLED"}
+        failed = job_failed(self, state, job, "Calibrate Rig", "Cancelled; nothing was changed")
+        if failed is not None:
+            return failed
         result = job.result
         report = result.report
         objects = take_cameras(context.scene)

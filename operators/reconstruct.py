@@ -2,8 +2,8 @@
 clouds in the scene; Import Clouds: only the second half, for clouds already on disk."""
 import bpy
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text
-from ..addon.jobs import Cancelled, Job
+from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, job_failed
+from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
 from ..core import job_entries
 from ..core.errors import ChuteScopeError
@@ -125,16 +125,10 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
     def finish_job(self, context, job):
         state = context.scene.chutescope_reconstruction
         state.progress = ""
-        if isinstance(job.error, Cancelled):
-            state.status = "cancelled"
-            state.message = "Cancelled; the frames finished so far are kept and a new run resumes after them"
-            self.report({"WARNING"}, state.message)
-            return {"CANCELLED"}
-        if job.error is not None:
-            msg = error_text(job.error)
-            state.status, state.message = "failed", msg
-            self.report({"ERROR"}, f"Reconstruct failed: {msg}")
-            return {"CANCELLED"}
+        failed = job_failed(self, state, job, "Reconstruct",
+                            "Cancelled; the frames finished so far are kept and a new run resumes after them")
+        if failed is not None:
+            return failed
         result = job.result or {}
         done, failed = result.get("frames_done", []), result.get("frames_failed", [])
         n_done = done if isinstance(done, int) else len(done)
