@@ -5,9 +5,18 @@ each, about the camera's own axes and centre): the quantities most likely to mov
 The objective is the paper's: triangulate every triplet with the current cameras, reproject
 it, and minimise the residuals against the measured image positions. Triangulation inside the
 objective (variable projection: per point, the optimal position for the current poses) keeps
-the problem at 3(N-1) parameters however many triplets take part, so scipy's least_squares
-with a Huber loss and a finite-difference Jacobian solves it in seconds for 100,000 triplets.
+the problem at 3(N-1) parameters however many triplets take part, so Levenberg-Marquardt with
+a Huber loss and a finite-difference Jacobian (_robust_gauss_newton) solves it in seconds for
+100,000 triplets.
 Camera centres stay where the calibration put them, so the scale and the world frame stay fixed.
+
+One combination of the angles is weakly determined: rotating cameras 2..N about the axes normal
+to their baselines mimics a change of the scene's inverse depth, so it moves every depth by
+nearly the same fraction (on the synthetic take's rig, 0.5 m baselines at 45-51 m: 0.014 deg is
+1.6 % of depth). It is fitted like the others (synthetic take, 40 frame sets: every angle within
+0.010 deg of the injected drift), and its 1-sigma is reported with the depth-scale uncertainty it
+implies. Holding it at the calibration's value instead (`hold_weak_ratio`) keeps that much of any drift
+along it: only for data too thin to determine it.
 
 Convention of the reported angles: R_corrected = Rx(pitch) Ry(yaw) Rz(roll) R_calibration.
 """
@@ -137,7 +146,7 @@ def _per_point_rms(r, seen):
 
 def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None, max_triplets: int = 100_000,
                   seed: int = 0, f_scale_px: float = 0.5, trim_sigma: float = 4.0,
-                  hold_weak_ratio: float | None = 5.0) -> PoseCorrection:
+                  hold_weak_ratio: float | None = None) -> PoseCorrection:
     """xn: (n, V, 2) undistorted normalized coordinates of n triplets (NaN = not seen), from
     any number of frames. Returns the corrected rig and the figures."""
     xn = np.asarray(xn, dtype=float)
@@ -203,6 +212,12 @@ def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None,
                          f"moved it by {weakest['free_estimate_deg']:+.4f} deg")
     R, t = _rig_with(rig, p)
     r_after = _per_point_rms(_residuals(xn, seen, R, t, f), seen)
+    if weakest:
+        weakest["depth_scale_sd_percent"] = _depth_scale_sd_percent(xn[keep], seen[keep], rig, p, weakest, f)
+        if weakest["depth_scale_sd_percent"] > DEPTH_SCALE_WARN_PERCENT:
+            notes.append(f"the depth scale is uncertain by {weakest['depth_scale_sd_percent']:.1f} % (1-sigma) through "
+                         f"the least determined combination of angles ({weakest['std_deg']:.4f} deg): sample more "
+                         "frame sets (--pose-frames) where the canopy fills more of the views")
     cams = [rig[0].copy()]
     corrections = [{"name": rig[0].name, "pitch_deg": 0.0, "yaw_deg": 0.0, "roll_deg": 0.0, "angle_deg": 0.0,
                     "reference": True}]
@@ -221,6 +236,23 @@ def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None,
         median_before_px=float(np.median(r_before)), median_after_px=float(np.median(r_after)),
         n_triplets=n_available, n_used=int(keep.sum()), n_frames=n_frames, converged=bool(result.success),
         message=str(result.message), std_deg=std_deg, weakest=weakest, notes=notes)
+
+
+DEPTH_SCALE_WARN_PERCENT = 1.0
+
+
+def _depth_scale_sd_percent(xn, seen, rig: Rig, p: np.ndarray, weakest: dict, f: np.ndarray) -> float:
+    """Median change of the triplets' depths (camera 1) for a 1-sigma step of the least
+    determined combination: the depth-scale uncertainty it leaves, in percent."""
+    d = np.array(list(weakest["direction"].values()))
+    step = math.radians(weakest["std_deg"]) * d
+    depth = []
+    for q in (p, p + step):
+        R, t = _rig_with(rig, q)
+        X = refine(triangulate_linear(xn, R, t), xn, R, t, f, iterations=2)
+        depth.append((X @ R[0].T + t[0])[:, 2])
+    change = np.abs(depth[1] / depth[0] - 1)
+    return float(100 * np.nanmedian(change)) if np.isfinite(change).any() else float("nan")
 
 
 def _uncertainty(result, rig: Rig, n_residuals: int, n_params: int, basis: np.ndarray) -> tuple[list[dict], dict]:

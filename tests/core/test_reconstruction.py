@@ -84,15 +84,17 @@ def test_pose_correction_recovers_drift_and_reports_the_weak_combination():
     believed = _drifted(rig, drift)
     noise = 0.2
     xn = np.stack([normalized(c, c.project(X) + rng.normal(0, noise, (len(X), 2))) for c in rig], axis=1)
-    free = correct_poses(xn, believed, hold_weak_ratio=None)
-    held = correct_poses(xn, believed)
+    free = correct_poses(xn, believed)   # the default fits every angle, the weak combination too
+    held = correct_poses(xn, believed, hold_weak_ratio=5.0)
     err_free = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(free.rig)[1:], list(rig)[1:])]).ravel()
     err_held = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(held.rig)[1:], list(rig)[1:])]).ravel()
     weak = np.array(list(held.weakest["direction"].values()))
     sd = held.weakest["std_deg"]
-    print(f"\nfree fit error per axis {np.round(err_free, 4)} deg, weak 1-sigma {sd:.4f} deg; held error "
-          f"{np.round(err_held, 4)}; RMS {held.rms_before_px:.2f} -> {held.rms_after_px:.3f} px")
+    print(f"\nfree fit error per axis {np.round(err_free, 4)} deg, weak 1-sigma {sd:.4f} deg "
+          f"(depth scale {free.weakest['depth_scale_sd_percent']:.2f} %); held error {np.round(err_held, 4)}; "
+          f"RMS {held.rms_before_px:.2f} -> {held.rms_after_px:.3f} px")
     # unbiased data: the free fit lands within 3 sigma of the weak combination and tight elsewhere
+    assert not free.weakest["held_at_calibration"]
     assert abs(err_free @ weak) < 3 * sd
     assert np.abs(err_free - (err_free @ weak) * weak).max() < 0.005
     # held: everything but the weak combination is corrected; that one keeps the calibration's error
@@ -101,6 +103,12 @@ def test_pose_correction_recovers_drift_and_reports_the_weak_combination():
     truth_along = -np.array(drift).ravel() @ weak   # the part of the drift along the weak combination
     assert abs(err_held @ weak + truth_along) < 0.01
     assert held.rms_after_px < 1.2 * noise * math.sqrt(2)
+    # the depth scale a 1-sigma step of the weak combination implies, against the depths moved by it
+    step = np.radians(sd) * weak
+    moved = _drifted(free.rig, [step[0:3] * 180 / np.pi, step[3:6] * 180 / np.pi])
+    change = np.abs(triangulate(xn, list(moved)) @ rig[0].R.T + rig[0].t)[:, 2] / \
+        np.abs(triangulate(xn, list(free.rig)) @ rig[0].R.T + rig[0].t)[:, 2] - 1
+    assert free.weakest["depth_scale_sd_percent"] == pytest.approx(100 * np.median(np.abs(change)), rel=0.15)
 
 
 @pytest.fixture(scope="module")
