@@ -560,17 +560,21 @@ def cmd_track(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    names = ("reconstruct", "cpd", "velocity", "fea-read", "keys", "gui")
+    names = ("reconstruct", "cpd", "velocity", "fea-read", "keys", "gui", "flat-field")
     if not args.bench_args or args.bench_args[0] not in names:
         raise InputError("name the benchmark: `bench reconstruct [OPTIONS]`, `bench cpd [OPTIONS]`, "
-                         "`bench velocity TAKE [OPTIONS]`, `bench fea-read [OPTIONS]`, `bench keys` or "
-                         "`bench gui [OPTIONS]`")
+                         "`bench velocity TAKE [OPTIONS]`, `bench fea-read [OPTIONS]`, `bench keys`, "
+                         "`bench gui [OPTIONS]` or `bench flat-field TAKE [OPTIONS]`")
     if args.bench_args[0] == "gui":
         from ..core.bench.gui_bench import main_bench as gui_bench
 
         return gui_bench(args.bench_args[1:])
     if args.bench_args[0] == "keys":
         return _bench_keys(args.bench_args[1:])
+    if args.bench_args[0] == "flat-field":
+        from ..core.bench.flat_field_matching import main_bench as flat_field_bench
+
+        return flat_field_bench(args.bench_args[1:])
     if args.bench_args[0] == "cpd":
         from ..core.bench.cpd_bench import main_bench as cpd_bench
 

@@ -94,9 +94,20 @@ def test_caliscope_four_free_running_cameras(tmp_path):
     print(f"\nsquare from triangulated corners: {1000 * square:.2f} mm (board: 54.0 mm) over {len(spacing)} pairs")
     assert len(spacing) > 50 and abs(square / 0.054 - 1) < 0.005
     reference = {"cam_0": 0.19, "cam_1": 0.469, "cam_2": 0.656, "cam_3": 0.276}  # camera_array.toml `error`
+    import cv2
+
     for cam in rep["cameras"]:
+        # Caliscope's `error` is cv2.calibrateCamera's RMS over its own (intrinsic) footage; the same
+        # estimator over this footage's detections, every view and every point, for a like-for-like figure
+        views = [v for v in det[cam["name"]].values() if v["ids"] is not None and len(v["ids"]) >= 4]
+        K0 = np.array([[1280.0, 0, 639.5], [0, 1280.0, 359.5], [0, 0, 1]])
+        plain = cv2.calibrateCamera([board.object_points()[v["ids"]].astype(np.float32) for v in views],
+                                    [np.array(v["points"], np.float32) for v in views], (1280, 720), K0, np.zeros(5),
+                                    flags=cv2.CALIB_USE_INTRINSIC_GUESS)[0]
         print(f"{cam['name']}: joint-fit RMS {cam['rms_px']:.3f} px, intrinsic-only {cam['intrinsic_rms_px']:.3f} px "
-              f"(Caliscope's own: {reference[cam['name']]} px), {cam['views_used']} views")
+              f"(Caliscope's own: {reference[cam['name']]} px; its estimator on this footage: {plain:.3f} px), "
+              f"{cam['views_used']} views")
+        assert cam["intrinsic_rms_px"] <= plain
         assert cam["views_used"] >= 20 and cam["rms_px"] < 1.0
         # each view with its own board pose fits at least as well as the rig-constrained joint fit
         assert cam["intrinsic_rms_px"] <= cam["rms_px"] + 1e-9

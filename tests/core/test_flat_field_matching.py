@@ -50,3 +50,24 @@ def test_take_reads_frames_with_or_without_the_correction(tmp_path):
     corrected = take.read_frame("cam1", 2, flat_field=True)
     assert raw.dtype == np.uint16 and corrected.dtype == np.float32
     assert 0.8 < float(np.median(corrected / np.maximum(raw, 1))) < 1.2 and not np.array_equal(corrected, raw)
+
+
+def test_flat_field_bench_counts_the_reconstructions_own_matches(tmp_path, capsys):
+    from chutescope.core.bench.flat_field_matching import count_matches, main_bench
+    from chutescope.core.reconstruction import ReconstructOptions
+
+    from chutescope.core.rig_io import load_rig
+
+    root = make_uplook_take(tmp_path / "t", width=640, height=400, n_frames=4, drops_per_camera=0,
+                            flat_cards=4).parent
+    take = load_take(root)
+    compute_flat_fields(take)
+    rig = load_rig(root / "truth" / "cameras_true.toml")   # the written calibration is drifted
+    raw, raw_triplets, used = count_matches(take, rig, [0, 2], False, ReconstructOptions())
+    corrected, cor_triplets, _ = count_matches(take, rig, [0, 2], True, ReconstructOptions())
+    assert used == 2 and set(raw) == {"cam1-cam2", "cam1-cam3", "cam2-cam3"} and raw_triplets > 20
+    # the correction is not allowed to cost the next step its matches
+    assert cor_triplets >= 0.97 * raw_triplets and sum(corrected.values()) >= 0.97 * sum(raw.values())
+    assert main_bench([str(root), "--rig", str(root / "truth" / "cameras_true.toml"), "--step", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "triplets" in out and "cam1-cam2" in out
