@@ -236,7 +236,7 @@ def cmd_reconstruct(args) -> int:
 
     config = ReconstructConfig(pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
                                pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
-                               hold_weak=args.hold_weak_combination,
+                               fit_weak=args.fit_weak_combination,
                                max_triplets=args.max_triplets, flat_field=args.flat_field,
                                masks=_pairs(args.mask, "--mask"), redo=args.redo)
     if args.depth_range:
@@ -753,14 +753,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="divide frames by the gain maps of `flatfield` (default: when the take has them)")
     rec.add_argument("--no-pose-correction", action="store_true", help="use the calibration's poses as they are")
     rec.add_argument("--redo-pose", action="store_true", help="compute the pose correction again")
-    rec.add_argument("--pose-frames", type=int, default=100, help="frame sets sampled for pose correction (default 100)")
+    rec.add_argument("--pose-frames", type=int, default=40, help="frame sets sampled for pose correction (default 40)")
     rec.add_argument("--pose-search-deg", type=float, default=1.0,
                      help="pose drift the pose-correction matching allows, degrees (default 1)")
     rec.add_argument("--max-triplets", type=int, default=100_000, help="triplets sampled for pose correction")
-    rec.add_argument("--hold-weak-combination", action="store_true",
-                     help="keep the least determined combination of the pose angles (it moves every depth by the "
-                          "same fraction) at the calibration's value when it is 5x less determined than the next; "
-                          "by default it is fitted like the others")
+    rec.add_argument("--fit-weak-combination", action="store_true",
+                     help="fit the least determined combination of the pose angles (it moves every depth by the "
+                          "same fraction) like the others; by default it is held at the calibration's value when "
+                          "it is 5x less determined than the next")
     rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
     rec.set_defaults(func=cmd_reconstruct)
 

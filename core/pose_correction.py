@@ -12,11 +12,13 @@ Camera centres stay where the calibration put them, so the scale and the world f
 
 One combination of the angles is weakly determined: rotating cameras 2..N about the axes normal
 to their baselines mimics a change of the scene's inverse depth, so it moves every depth by
-nearly the same fraction (on the synthetic take's rig, 0.5 m baselines at 45-51 m: 0.014 deg is
-1.6 % of depth). It is fitted like the others (synthetic take, 40 frame sets: every angle within
-0.010 deg of the injected drift), and its 1-sigma is reported with the depth-scale uncertainty it
-implies. Holding it at the calibration's value instead (`hold_weak_ratio`) keeps that much of any drift
-along it: only for data too thin to determine it.
+nearly the same fraction (on the synthetic take's rig, 0.5 m baselines at 45-51 m, 0.014 deg of
+it is 1.6 % of depth). Only second-order terms across the field of view determine it, and
+systematic feature errors far below the matching noise bias it: on rendered footage without
+suspension lines the free fit sits 0.055 deg from the true rig at 14 sigma. So by default
+(`hold_weak_ratio`) it is held at the calibration's value when its 1-sigma exceeds 5x the next
+combination's, and the report gives the value the free fit would have given and the depth-scale
+uncertainty its 1-sigma implies; `hold_weak_ratio=None` fits it like the others.
 
 Convention of the reported angles: R_corrected = Rx(pitch) Ry(yaw) Rz(roll) R_calibration.
 """
@@ -146,7 +148,7 @@ def _per_point_rms(r, seen):
 
 def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None, max_triplets: int = 100_000,
                   seed: int = 0, f_scale_px: float = 0.5, trim_sigma: float = 4.0,
-                  hold_weak_ratio: float | None = None) -> PoseCorrection:
+                  hold_weak_ratio: float | None = 5.0) -> PoseCorrection:
     """xn: (n, V, 2) undistorted normalized coordinates of n triplets (NaN = not seen), from
     any number of frames. Returns the corrected rig and the figures."""
     xn = np.asarray(xn, dtype=float)
@@ -214,7 +216,10 @@ def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None,
     r_after = _per_point_rms(_residuals(xn, seen, R, t, f), seen)
     if weakest:
         weakest["depth_scale_sd_percent"] = _depth_scale_sd_percent(xn[keep], seen[keep], rig, p, weakest, f)
-        if weakest["depth_scale_sd_percent"] > DEPTH_SCALE_WARN_PERCENT:
+        if weakest.get("held_at_calibration"):
+            notes.append(f"while it is held, any in-flight drift along it scales every depth: its 1-sigma "
+                         f"({weakest['std_deg']:.4f} deg) is {weakest['depth_scale_sd_percent']:.1f} % of depth")
+        elif weakest["depth_scale_sd_percent"] > DEPTH_SCALE_WARN_PERCENT:
             notes.append(f"the depth scale is uncertain by {weakest['depth_scale_sd_percent']:.1f} % (1-sigma) through "
                          f"the least determined combination of angles ({weakest['std_deg']:.4f} deg): sample more "
                          "frame sets (--pose-frames) where the canopy fills more of the views")

@@ -35,7 +35,7 @@ from .reconstruction import ReconstructOptions, frame_triplets, reconstruct_fram
 from .take import Take, load_take, write_atomic
 
 POSE_DIR = "pose_correction"
-HOLD_WEAK_RATIO = 5.0   # --hold-weak-combination holds it when its 1-sigma is this many times the next one's
+HOLD_WEAK_RATIO = 5.0   # the weak combination is held when its 1-sigma is this many times the next one's
 POSE_RIG = "rig_corrected.toml"
 POSE_REPORT = "report.json"
 RUN_LOG = "reconstruct_run.json"
@@ -46,9 +46,9 @@ class ReconstructConfig:
     options: ReconstructOptions = field(default_factory=ReconstructOptions)
     pose_correction: bool = True
     redo_pose: bool = False
-    pose_frames: int = 100             # complete frame sets sampled for pose correction (40: depth scale ±1.55 %, 100: ±1.01 % on the synthetic take)
+    pose_frames: int = 40              # complete frame sets sampled for pose correction
     pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
-    hold_weak: bool = False            # keep the least determined combination of angles at the calibration
+    fit_weak: bool = False             # fit the least determined combination of angles instead of holding it
     max_triplets: int = 100_000
     seed: int = 0
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
@@ -192,8 +192,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
         return None, {"status": "off"}
     if rig_path.is_file() and report_path.is_file() and not config.redo_pose:
         report = json.loads(report_path.read_text())
-        # reports before the hold became a choice were all held
-        if bool(report.get("hold_weak", True)) == config.hold_weak:
+        # reports before the choice existed were all held
+        if bool(report.get("fit_weak", False)) == config.fit_weak:
             return str(rig_path), dict(report, status="reused")
     if len(take.rig) < 3:
         return None, {"status": "skipped", "reason": "pose correction needs three or more cameras"}
@@ -217,11 +217,11 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     try:
         pc = correct_poses(xn, take.rig, frames=np.concatenate(owners) if owners else None,
                            max_triplets=config.max_triplets, seed=config.seed,
-                           hold_weak_ratio=HOLD_WEAK_RATIO if config.hold_weak else None)
+                           hold_weak_ratio=None if config.fit_weak else HOLD_WEAK_RATIO)
     except InputError as e:
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
-                  pose_search_deg=config.pose_search_deg, hold_weak=config.hold_weak, flat_field=flat_field,
+                  pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak, flat_field=flat_field,
                   calibration=str(take.calibration))
     out.mkdir(parents=True, exist_ok=True)
     save_rig(pc.rig, rig_path, format="anipose")

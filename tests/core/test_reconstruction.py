@@ -84,8 +84,8 @@ def test_pose_correction_recovers_drift_and_reports_the_weak_combination():
     believed = _drifted(rig, drift)
     noise = 0.2
     xn = np.stack([normalized(c, c.project(X) + rng.normal(0, noise, (len(X), 2))) for c in rig], axis=1)
-    free = correct_poses(xn, believed)   # the default fits every angle, the weak combination too
-    held = correct_poses(xn, believed, hold_weak_ratio=5.0)
+    free = correct_poses(xn, believed, hold_weak_ratio=None)
+    held = correct_poses(xn, believed)   # the default holds the weak combination
     err_free = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(free.rig)[1:], list(rig)[1:])]).ravel()
     err_held = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(held.rig)[1:], list(rig)[1:])]).ravel()
     weak = np.array(list(held.weakest["direction"].values()))
@@ -254,3 +254,34 @@ def test_export_and_command_line(small_take, tmp_path, capsys):
             assert np.array_equal(ply["reproj_px"], cloud.reproj_px) and np.array_equal(ply["n_views"], cloud.n_views)
     assert main(["reconstruct", str(take_dir), "--frames", "5:2"]) == 2
     assert "selects no frame sets" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pose_correction_on_the_rendered_take(tmp_path):
+    """Rendered footage, 1280x800, 40 frame sets, flat-field corrected, drift injected into the
+    calibration: every combination of the angles but the weak one recovered; the weak one held at
+    the calibration, so the drift's part along it is what is left."""
+    import tomllib
+
+    from chutescope.core.flat_field import compute_flat_fields
+    from chutescope.core.reconstruct_job import ReconstructConfig, pose_dir, run_reconstruction
+
+    root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=40, drops_per_camera=0).parent
+    compute_flat_fields(load_take(root))
+    result = run_reconstruction(root, workers=2, config=ReconstructConfig())
+    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    assert result["pose_correction"]["status"] == "computed" and report["flat_field"]
+    drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
+    names = [c["name"] for c in report["corrections"][1:]]
+    err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
+                    for a in ("pitch", "yaw", "roll")])
+    weak = report["weakest_combination"]
+    d = np.array(list(weak["direction"].values()))
+    truth_along = -np.array([drift[n][f"{a}_deg"] for n in names for a in ("pitch", "yaw", "roll")]) @ d
+    print(f"\npose correction error per axis {np.round(err, 4)} deg; along the weak combination {err @ d:+.4f} "
+          f"(the drift's part along it {truth_along:+.4f}); weak 1-sigma {weak['std_deg']:.4f} deg = "
+          f"{weak['depth_scale_sd_percent']:.2f} % of depth; the free fit would have moved it {weak['free_estimate_deg']:+.4f}")
+    assert weak["held_at_calibration"]
+    assert np.abs(err - (err @ d) * d).max() < 0.01          # the five determined combinations
+    assert abs(err @ d + truth_along) < 0.005                 # held: the drift along it stays
+    assert 0.3 < weak["depth_scale_sd_percent"] < 5.0
