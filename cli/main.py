@@ -860,8 +860,10 @@ def build_parser() -> argparse.ArgumentParser:
     fea.set_defaults(func=cmd_fea)
 
     bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help; bench cpd --help; "
-                                               "bench velocity --help; bench keys)")
-    bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="reconstruct|cpd|velocity|fea-read|keys [OPTIONS]")
+                                               "bench velocity --help; bench fea-read --help; bench keys; "
+                                               "bench gui --help; bench flat-field --help)")
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER,
+                       metavar="reconstruct|cpd|velocity|fea-read|keys|gui|flat-field [OPTIONS]")
     bench.set_defaults(func=cmd_bench)
 
     from .dist import add_parser as add_dist_parser  # dist: per-platform extension zips

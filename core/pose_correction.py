@@ -262,7 +262,7 @@ def _depth_scale_sd_percent(xn, seen, rig: Rig, p: np.ndarray, weakest: dict, f:
 
 def _uncertainty(result, rig: Rig, n_residuals: int, n_params: int, basis: np.ndarray) -> tuple[list[dict], dict]:
     """1-sigma of each angle from the Gauss-Newton covariance s^2 (J^T J)^-1 at the solution
-    (J is scipy's loss-weighted Jacobian), and the least determined combination of angles:
+    (J is _robust_gauss_newton's loss-weighted Jacobian), and the least determined combination of angles:
     with three cameras on a ring, rotating cameras 2..N about the axes normal to their baselines
     mimics a change of the scene's inverse depth (a projective ambiguity broken only by
     second-order terms across the field of view), so that combination is reported on its own."""

@@ -41,6 +41,7 @@ def count_matches(take, rig, frames: list[int], flat_field: bool, options) -> tu
 
 
 def main_bench(argv: list[str]) -> int:
+    from ..reconstruct_job import _use_flat_field
     from ..reconstruction import ReconstructOptions
     from ..rig_io import load_rig
     from ..take import load_take
@@ -51,6 +52,7 @@ def main_bench(argv: list[str]) -> int:
     ap.add_argument("--step", type=int, default=5, help="every STEP-th frame set (default 5)")
     args = ap.parse_args(argv)
     take = load_take(args.take)
+    _use_flat_field(take, "on")   # without gain maps every corrected frame would be missing, not zero
     rig = load_rig(args.rig) if args.rig else take.rig
     if [c.name for c in rig] != list(take.camera_names):
         raise InputError(f"the rig's cameras {[c.name for c in rig]} are not the take's {list(take.camera_names)}",
@@ -59,7 +61,10 @@ def main_bench(argv: list[str]) -> int:
     complete = [k for k in range(0, n_sets, max(1, args.step)) if np.all(take.time_base.frame_index[:, k] >= 0)]
     options = ReconstructOptions()
     raw, raw_triplets, used = count_matches(take, rig, complete, False, options)
-    corrected, cor_triplets, _ = count_matches(take, rig, complete, True, options)
+    corrected, cor_triplets, used_corrected = count_matches(take, rig, complete, True, options)
+    if used_corrected != used:
+        raise InputError(f"{used - used_corrected} frame set(s) could be read raw but not flat-field corrected",
+                         path=take.file, fix="run `bin/chutescope flatfield TAKE` again")
     print(f"{used} frame sets, rig {args.rig or take.calibration}")
     print(f"{'':12} {'raw':>8} {'corrected':>10} {'ratio':>7}")
     for name in raw:

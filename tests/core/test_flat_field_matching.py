@@ -56,10 +56,15 @@ def test_flat_field_bench_counts_the_reconstructions_own_matches(tmp_path, capsy
     from chutescope.core.bench.flat_field_matching import count_matches, main_bench
     from chutescope.core.reconstruction import ReconstructOptions
 
+    import pytest
+
+    from chutescope.core.errors import InputError
     from chutescope.core.rig_io import load_rig
 
     root = make_uplook_take(tmp_path / "t", width=640, height=400, n_frames=4, drops_per_camera=0,
                             flat_cards=4).parent
+    with pytest.raises(InputError, match="no gain maps"):   # not a table of zeros
+        main_bench([str(root)])
     take = load_take(root)
     compute_flat_fields(take)
     rig = load_rig(root / "truth" / "cameras_true.toml")   # the written calibration is drifted
