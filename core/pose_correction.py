@@ -36,6 +36,9 @@ from .rotation import rodrigues_from_rotation, rotation_from_rodrigues
 from .triangulation import refine, triangulate_linear
 
 
+HOLD_WEAK_RATIO = 5.0   # the weak combination is held when its 1-sigma is this many times the next one's
+
+
 @dataclass
 class PoseCorrection:
     rig: Rig                       # the corrected rig
@@ -148,7 +151,7 @@ def _per_point_rms(r, seen):
 
 def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None, max_triplets: int = 100_000,
                   seed: int = 0, f_scale_px: float = 0.5, trim_sigma: float = 4.0,
-                  hold_weak_ratio: float | None = 5.0) -> PoseCorrection:
+                  hold_weak_ratio: float | None = HOLD_WEAK_RATIO) -> PoseCorrection:
     """xn: (n, V, 2) undistorted normalized coordinates of n triplets (NaN = not seen), from
     any number of frames. Returns the corrected rig and the figures."""
     xn = np.asarray(xn, dtype=float)

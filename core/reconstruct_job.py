@@ -35,7 +35,6 @@ from .reconstruction import ReconstructOptions, frame_triplets, reconstruct_fram
 from .take import Take, load_take, write_atomic
 
 POSE_DIR = "pose_correction"
-HOLD_WEAK_RATIO = 5.0   # the weak combination is held when its 1-sigma is this many times the next one's
 POSE_RIG = "rig_corrected.toml"
 POSE_REPORT = "report.json"
 RUN_LOG = "reconstruct_run.json"
@@ -183,7 +182,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
                 progress) -> tuple[str | None, dict]:
     """Corrected rig file (or None) and the report."""
     from .frame_runner import run_frames
-    from .pose_correction import correct_poses
+    from .pose_correction import HOLD_WEAK_RATIO, correct_poses
     from .rig_io import save_rig
 
     out = pose_dir(take)
