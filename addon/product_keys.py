@@ -6,8 +6,9 @@ current frame's values.
 Frames: a row's `frame` is the take's frame set index, which is the Blender scene frame
 (the scene builder sets frame_start = 0, as addon/track_empties.py keys its empties). The
 velocities of the pair k -> k+1 are measured at the pair's mid-time, so they are keyed at
-scene frame k + 0.5 (in time with the area and tilt curves); the panel shows the pair that
-starts at the current frame. A cell without a value (empty, NaN) gets no key: the F-curve
+scene frame k + 0.5 (in time with the area and tilt curves); a CPD run over pairs k -> k+N
+(`--cpd-span N`, named in products_summary.json) is keyed at k + N/2. The panel shows the
+pair that starts at the current frame. A cell without a value (empty, NaN) gets no key: the F-curve
 runs on from its neighbours, and the panel reads only exact keys, so at such a frame it says
 why there is no value (the row's status) rather than an interpolated number.
 
@@ -21,6 +22,7 @@ module never keys a half-read table (the products job quotes a status holding co
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,6 +84,9 @@ CHANNELS: tuple[Channel, ...] = (
             "Projected canopy area: convex hull with its noise bias removed (SIMEX), square metres", soft_max=500.0),
     Channel("area_smooth_m2", "area", "area_smooth_m2", "m²",
             "Projected area through a robust local quadratic in time, square metres", soft_max=500.0),
+    Channel("area_silhouette_m2", "area", "area_silhouette_m2", "m²",
+            "Projected area from the cameras' silhouettes, at the cloud's level over a time window, "
+            "square metres", soft_max=500.0),
     Channel("area_sigma_m2", "area", "sigma_m2", "m²",
             "Standard deviation of the projected area (hull vertex covariances through the shoelace "
             "formula), square metres"),
@@ -125,8 +130,21 @@ GROUPS = {"area": "Area", "tilt": "Tilt", "velocity_klt": "Velocity KLT", "veloc
           "skirt": "Skirt"}
 
 
-def key_offset(table: str) -> float:
-    return VELOCITY_KEY_OFFSET if table.startswith("velocity") else 0.0
+def key_offset(table: str, span: int = 1) -> float:
+    """Scene frames from a row's frame k to its key: a velocity of the pair k -> k+span sits
+    at the pair's mid-time."""
+    return VELOCITY_KEY_OFFSET * span if table.startswith("velocity") else 0.0
+
+
+def _velocity_spans(folder: Path) -> dict[str, int]:
+    """{table: frame sets between a pair's two clouds} from products_summary.json; a table it
+    does not name (an older products run, or no summary) has consecutive pairs."""
+    try:
+        products = json.loads((folder / "products_summary.json").read_text(encoding="utf-8")).get("products", {})
+        return {t: int(products[t]["span"]) for t in TABLES
+                if t.startswith("velocity") and isinstance(products.get(t), dict) and "span" in products[t]}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return {}
 
 
 # ---- reading ------------------------------------------------------------------------------------
@@ -141,6 +159,7 @@ class ProductTable:
     time_s: np.ndarray
     values: dict
     status: list
+    key_offset: float = 0.0      # scene frames from a row's frame to its key (key_offset())
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -221,6 +240,7 @@ def read_products(folder: str | Path) -> tuple[dict[str, ProductTable], list[str
     if not folder.is_dir():
         raise InputError("no products folder: the products were not computed yet", path=folder, fix=fix)
     tables, notes = {}, []
+    spans = _velocity_spans(folder)
     for table, (file_name, has_status) in TABLES.items():
         path = folder / file_name
         if not path.is_file():
@@ -228,6 +248,7 @@ def read_products(folder: str | Path) -> tuple[dict[str, ProductTable], list[str
             continue
         columns = list(dict.fromkeys(c.column for c in CHANNELS if c.table == table))
         tables[table] = read_product_csv(path, columns, name=table, has_status=has_status)
+        tables[table].key_offset = key_offset(table, spans.get(table, 1))
     if not tables:
         raise InputError(f"none of {', '.join(f for f, _ in TABLES.values())} is there", path=folder, fix=fix)
     return tables, notes
@@ -276,7 +297,7 @@ def _store_status(obj, table: str, frames: np.ndarray, status: list[str]) -> Non
 def _clear(obj) -> None:
     for key in list(obj.keys()):
         if key in CHANNEL_BY_PROP or (key.startswith("chutescope_") and key.endswith(
-                ("_status_names", "_status_first", "_status_codes"))):
+                ("_status_names", "_status_first", "_status_codes", "_key_offset"))):
             del obj[key]
     obj["chutescope_tables"] = []
 
@@ -312,13 +333,14 @@ def key_products(scene, tables: dict[str, ProductTable], *, source: str = "") ->
             continue  # never measured: no property, the panel says "not computed"
         obj[channel.prop] = float(finite[0])
         _set_ui(obj, channel)
-        frames = table.frame.astype(np.float64) + key_offset(channel.table)
+        frames = table.frame.astype(np.float64) + table.key_offset
         _key_channel(new_fcurve, f'["{channel.prop}"]', 0, frames, values, code, GROUPS[channel.table])
         keyed.append(channel.prop)
     for name, table in tables.items():
         if TABLES[name][1]:
             _store_status(obj, name, table.frame, table.status)
         frames = table.frame
+        obj[f"chutescope_{name}_key_offset"] = float(table.key_offset)
         obj[f"chutescope_{name}_frames"] = [int(frames.min()), int(frames.max()), len(frames)] if len(frames) else []
     obj["chutescope_tables"] = sorted(tables)
     obj["chutescope_keyed"] = keyed
@@ -351,7 +373,7 @@ def product_value_at(obj, prop: str, frame: int) -> float | None:
     fc = fcurve_of(obj, f'["{prop}"]')
     if fc is None:
         return None
-    return _key_value_at(fc, frame + key_offset(channel.table))
+    return _key_value_at(fc, frame + obj.get(f"chutescope_{channel.table}_key_offset", key_offset(channel.table)))
 
 
 def product_status_at(obj, table: str, frame: int) -> str | None:

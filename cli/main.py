@@ -363,7 +363,9 @@ def cmd_products(args) -> int:
         reference_units=args.reference_units,
         profile_window_s=window, profile_cloud=args.profile_cloud, velocity=not args.no_velocity,
         velocity_points=args.velocity_points, klt_camera=args.klt_camera, cpd_dims=args.cpd_dims,
-        area_smooth_window_s=args.area_smooth_window, report=not args.no_report)
+        cpd_span=args.cpd_span,
+        area_smooth_window_s=args.area_smooth_window, silhouette=not args.no_silhouette,
+        silhouette_window_s=args.silhouette_window, report=not args.no_report)
     with ConsoleProgress("products", unit="step") as progress:
         s = run_products(take, config, progress=progress)
     p = s["products"]
@@ -383,7 +385,8 @@ def cmd_products(args) -> int:
     truth = s.get("truth")
     if truth:
         print("against the synthetic truth:")
-        for label, key in (("area per frame", "estimate"), ("area smoothed", "smoothed"), ("area hull", "hull")):
+        for label, key in (("area per frame", "estimate"), ("area smoothed", "smoothed"),
+                           ("area silhouette", "silhouette"), ("area hull", "hull")):
             e = truth.get("area", {}).get(key, {})
             if e.get("n"):
                 print(f"  {label}: mean {e['mean_percent']:+.2f} %, sd {e['std_percent']:.2f} %, "
@@ -824,12 +827,19 @@ def build_parser() -> argparse.ArgumentParser:
     prd.add_argument("--reference-units", default="m", choices=["m", "mm", "in"], help="units of a reference mesh")
     prd.add_argument("--area-smooth-window", type=float, default=0.04, metavar="SECONDS",
                      help="area_smooth_m2: robust local quadratic over this window (default 0.04; 0: none)")
+    prd.add_argument("--silhouette-window", type=float, default=0.1, metavar="SECONDS",
+                     help="area_silhouette_m2: the cloud's level over this window (default 0.1)")
+    prd.add_argument("--no-silhouette", action="store_true",
+                     help="skip area_silhouette_m2 (it reads every camera's image of every frame set)")
     prd.add_argument("--profile-window", metavar="T0:T1", help="seconds of the take the profile collects")
     prd.add_argument("--profile-cloud", default="triplet", choices=["triplet", "pairwise"])
     prd.add_argument("--velocity-points", default="skirt", choices=["skirt", "all"],
                      help="points given a velocity (default: the skirt, as the paper)")
     prd.add_argument("--klt-camera", help="camera whose images KLT tracks (default: the first)")
     prd.add_argument("--cpd-dims", type=int, default=2, choices=[2, 3], help="CPD in the plane (2) or in 3D")
+    prd.add_argument("--cpd-span", type=int, default=1, metavar="N",
+                     help="CPD registers frame set k onto k+N (default 1: consecutive clouds); the velocity is "
+                          "the pair's mean. The clouds' noise is the same at any N, the motion grows with N")
     prd.add_argument("--no-velocity", action="store_true", help="skip the velocities (the slowest product)")
     prd.add_argument("--no-report", action="store_true", help="write the products without report.html")
     prd.add_argument("--wind", metavar="VE,VN", help="ground cameras: constant wind, m/s east and north (default: the "

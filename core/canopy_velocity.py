@@ -28,6 +28,11 @@ from .cpd import register_nonrigid
 from .errors import InputError
 from .features import to_8bit
 
+# CPD's coherence weight for consecutive frame sets (see cpd_velocity); over frame sets N apart
+# the motion is N times larger against the same noise, and lam / N measured best there
+# (1280x800 synthetic take, 2D, N = 5, 10, 20: within the grid lam / 3 .. 3 lam)
+CPD_LAM_CONSECUTIVE = 2e4
+
 KLT_REJECTIONS = ("behind_camera", "outside_image", "not_tracked", "forward_backward", "left_image")
 
 
@@ -218,7 +223,7 @@ def _subsample(n: int, max_points: int, rng: np.random.Generator) -> np.ndarray:
 
 def cpd_velocity(xyz_a: np.ndarray, xyz_b: np.ndarray, dt_s: float, *, plane_R: np.ndarray | None = None,
                  dims: int = 2, max_points: int = 2000, max_target_points: int = 8000, seed: int = 0,
-                 beta: float = 4.0, lam: float = 2e4, w: float = 0.4, n_eig: int | None = None,
+                 beta: float = 4.0, lam: float = CPD_LAM_CONSECUTIVE, w: float = 0.4, n_eig: int | None = None,
                  max_iter: int = 150, tol: float = 1e-6) -> VelocityField:
     """Velocity of the points of cloud a (frame k) from a non-rigid CPD registration of
     cloud a onto cloud b (frame k+1): displacement / dt_s.

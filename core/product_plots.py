@@ -219,6 +219,7 @@ def _plot_area(area: Table, out: Path, truth_dir: Path | None) -> Path | str:
         ax.fill_between(x[m][o], (a - sig)[m][o], (a + sig)[m][o], color="C0", alpha=0.25, lw=0, label="±1σ")
     _line(ax, x, a, "-", color="C0", lw=1.3, label="area (bias-corrected, per frame)")
     _line(ax, x, area.num("area_smooth_m2"), "-", color="C3", lw=2.0, label="area, smoothed in time")
+    _line(ax, x, area.num("area_silhouette_m2"), "-", color="C5", lw=1.3, label="area from the silhouettes")
     _line(ax, x, hull, "--", color="C1", lw=1.1, label="convex hull")
     _line(ax, x, tight, ":", color="C2", lw=1.4, label="tight boundary")
     truth = _truth_table(truth_dir, "area.csv")
@@ -246,7 +247,7 @@ AREA_TARGET_PERCENT = 2.0      # the issue's target: the area within 2 % of the 
 
 def area_errors(area: Table, truth_dir: Path | None) -> dict | None:
     """Per-frame error of the area products against a synthetic take's truth/area.csv, in per
-    cent of the true area: {"frame", "time_s", "estimate", "smoothed", "hull", "tight"} (arrays
+    cent of the true area: {"frame", "time_s", "estimate", "smoothed", "silhouette", "hull", "tight"} (arrays
     over area.csv's rows; NaN where a frame has no value or no true area). Each frame set is
     matched to the truth sample nearest its time (as core/synth/products_truth.py matches slot
     round(time_s * fps)); None when there is no truth."""
@@ -278,8 +279,8 @@ def area_errors(area: Table, truth_dir: Path | None) -> dict | None:
         return None
     with np.errstate(invalid="ignore", divide="ignore"):
         err = {key: 100 * (area.num(col) / true - 1) for key, col in
-               (("estimate", "area_m2"), ("smoothed", "area_smooth_m2"), ("hull", "area_hull_m2"),
-                ("tight", "area_tight_m2"))}
+               (("estimate", "area_m2"), ("smoothed", "area_smooth_m2"), ("silhouette", "area_silhouette_m2"),
+                ("hull", "area_hull_m2"), ("tight", "area_tight_m2"))}
     return {"frame": area.num("frame"), "time_s": x, **err}
 
 
@@ -297,12 +298,14 @@ def _plot_area_error(area: Table, out: Path, truth_dir: Path | None) -> Path | s
     ax.axhline(0, color="0.4", lw=0.8)
     _line(ax, x, e["estimate"], ".-", color="C0", lw=0.8, ms=4, alpha=0.85, label="per frame (bias-corrected)")
     _line(ax, x, e["smoothed"], "-", color="C3", lw=2.0, label="smoothed in time")
-    for key, colour in (("estimate", "C0"), ("smoothed", "C3")):
+    _line(ax, x, e["silhouette"], "-", color="C5", lw=1.3, label="from the silhouettes")
+    names = {"estimate": "per frame", "smoothed": "smoothed", "silhouette": "silhouettes"}
+    for key, colour in (("estimate", "C0"), ("smoothed", "C3"), ("silhouette", "C5")):
         bad = np.isfinite(x) & (np.abs(e[key]) > lim)
         if bad.any():
             ax.plot(x[bad], e[key][bad], "o", ms=8, mfc="none", mec=colour, mew=1.4,
-                    label=f"{'per frame' if key == 'estimate' else 'smoothed'} outside ±{lim:g} % ({int(bad.sum())})")
-    finite = np.concatenate([v[np.isfinite(v)] for v in (e["estimate"], e["smoothed"])])
+                    label=f"{names[key]} outside ±{lim:g} % ({int(bad.sum())})")
+    finite = np.concatenate([v[np.isfinite(v)] for v in (e["estimate"], e["smoothed"], e["silhouette"])])
     top = max(lim * 1.6, float(np.abs(finite).max()) * 1.1 if len(finite) else lim)
     ax.set_ylim(-top, top)
     _finish(ax, xlabel, "area error vs truth (%)", legend=False)

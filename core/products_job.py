@@ -6,16 +6,19 @@
 Files, all under TAKE/analysis/products/ (CSV with a header; an empty cell is "no value"):
 
     area.csv          frame,time_s,area_m2,area_hull_m2,sigma_m2,area_tight_m2,sigma_mc_m2,
-                      n_points,n_boundary,area_normalized,area_smooth_m2,status   (core/projected_area.py;
-                      area_smooth_m2: area_m2 through a robust local quadratic in time over
-                      --area-smooth-window seconds: the per-frame errors are independent
-                      frame to frame, the area is not)
+                      n_points,n_boundary,area_normalized,area_smooth_m2,status,area_silhouette_m2
+                      (core/projected_area.py; area_smooth_m2: area_m2 through a robust local
+                      quadratic in time over --area-smooth-window seconds: the per-frame errors
+                      are independent frame to frame, the area is not; area_silhouette_m2: the
+                      cameras' silhouettes at the cloud's level over --silhouette-window,
+                      core/area_silhouette.py)
     tilt.csv          frame,time_s,tilt_deg,azimuth_deg            (smoothed vent about the pivot)
     velocity_klt.csv, velocity_cpd.csv
                       frame,time_s,n_points,median_speed_m_s,p95_speed_m_s,mean_vx_m_s,mean_vy_m_s,
-                      median_speed_rel_m_s   (pair k -> k+1 at its mid-time; rel: vent velocity
-                      subtracted; vx, vy in the projection plane); per-point fields in
-                      velocity/<method>_NNNNNN.npz
+                      median_speed_rel_m_s   (frame = k of the pair k -> k+1, for CPD k -> k +
+                      --cpd-span; time_s its mid-time; the pair's mean velocity; rel: vent
+                      velocity subtracted; vx, vy in the projection plane); per-point fields in
+                      velocity/<method>_NNNNNN.npz (with dt_s and frame_b, the pair's second frame)
     skirt.csv         frame,time_s,diameter_m,mean_radius_m,height_m,rms_m,n_points,coverage,status;
                       contours in skirt/frame_NNNNNN.csv (x,y,z world, then u_CAM,v_CAM: the
                       contour reprojected into each camera, OpenCV pixels of the footage as
@@ -43,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .area_silhouette import cloud_scaled_series
 from .camera import Rig
 from .cloud_store import FrameClouds, finished_frames, frame_file, read_frame_clouds
 from .errors import ChuteScopeError, InputError
@@ -50,7 +54,7 @@ from .csv_table import write_csv as _write_csv
 from .take import Take, load_take, write_atomic
 
 AREA_COLUMNS = ["frame", "time_s", "area_m2", "area_hull_m2", "sigma_m2", "area_tight_m2", "sigma_mc_m2",
-                "n_points", "n_boundary", "area_normalized", "area_smooth_m2", "status"]
+                "n_points", "n_boundary", "area_normalized", "area_smooth_m2", "status", "area_silhouette_m2"]
 TILT_COLUMNS = ["frame", "time_s", "tilt_deg", "azimuth_deg"]
 VELOCITY_COLUMNS = ["frame", "time_s", "n_points", "median_speed_m_s", "p95_speed_m_s", "mean_vx_m_s", "mean_vy_m_s",
                     "median_speed_rel_m_s"]
@@ -72,7 +76,10 @@ class ProductsConfig:
     klt_camera: str | None = None           # None: the take's first camera
     cpd_dims: int = 2
     cpd_max_points: int = 2000
+    cpd_span: int = 1                       # CPD between frame sets k and k + cpd_span
     area_smooth_window_s: float = 0.04      # robust local quadratic over this many seconds; 0: none
+    silhouette: bool = True                 # area_silhouette_m2 (core/area_silhouette.py)
+    silhouette_window_s: float = 0.1        # its level: the cloud's over this window
     report: bool = True
 
     @classmethod
@@ -186,7 +193,7 @@ class _Inputs:
 
 
 # ---- products -----------------------------------------------------------------------------------
-def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], dict]:
+def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], dict, dict]:
     from .projected_area import projected_area
     from .trajectory import robust_local_fit
 
@@ -211,11 +218,40 @@ def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], d
         smooth = robust_local_fit(np.array([inp.time_s[k] for k in frames]), area, config.area_smooth_window_s, 2)
     else:
         smooth = np.full(len(frames), np.nan)
-    for k, a, a_smooth in zip(frames, estimates.values(), smooth):
+    sil = _silhouette_areas(inp, estimates, progress) if config.silhouette else {}
+    fused = cloud_scaled_series([inp.time_s[k] for k in frames], [sil[k].area_m2 if k in sil else np.nan for k in frames],
+                                area, config.silhouette_window_s)
+    for k, a, a_smooth, a_sil in zip(frames, estimates.values(), smooth, fused):
         rows.append([k, inp.time_s[k], a.area_m2, a.area_hull_m2, a.sigma_m2, a.area_tight_m2, a.sigma_mc_m2,
                      a.n_points, a.n_boundary, a.area_m2 / peak if math.isfinite(peak) else float("nan"),
-                     a_smooth, a.status])
-    return rows, estimates
+                     a_smooth, a.status, a_sil])
+    return rows, estimates, sil
+
+
+def _silhouette_areas(inp: _Inputs, estimates: dict, progress) -> dict:
+    """{frame set: SilhouetteArea} (median over its cameras) where the cloud gave an area."""
+    from .area_silhouette import SilhouetteArea, silhouette_area
+
+    out = {}
+    todo = [k for k, a in estimates.items() if math.isfinite(a.area_m2)]
+    for i, k in enumerate(todo):
+        fs = inp.take.time_base.frame_set(k)
+        per_camera = []
+        for name, index in fs.frames.items():
+            if index is None or name not in inp.rig.names:
+                continue
+            try:
+                image = inp.take.read_frame(name, index)
+            except ChuteScopeError:
+                continue          # an unreadable frame is the reconstruction's gap already
+            per_camera.append(silhouette_area(image, inp.rig[name], estimates[k].kept_p, inp.plane_R,
+                                              inp.plane_origin))
+        found = [s.area_m2 for s in per_camera if math.isfinite(s.area_m2)]
+        out[k] = SilhouetteArea(float(np.median(found)), "ok") if found else \
+            SilhouetteArea(float("nan"), "; ".join(s.status for s in per_camera) or "no camera image")
+        if progress:
+            progress(i + 1, len(todo), f"silhouette frame {k}")
+    return out
 
 
 def _tilt(inp: _Inputs) -> list[list]:
@@ -276,53 +312,65 @@ def _velocity_row(k: int, t: float, field_raw, field_rel, R: np.ndarray) -> list
 
 
 def _velocities(inp: _Inputs, config: ProductsConfig, out: Path, progress) -> tuple[dict, dict]:
-    from .canopy_velocity import cpd_velocity, klt_velocity
+    """KLT over each pair k -> k+1; CPD over k -> k + cpd_span (the clouds' lateral noise is
+    the same whatever the span, the motion grows with it: the paper's "motion across 10s of
+    frames"). Each row is at the pair's mid-time; its velocity is the pair's mean."""
+    from .canopy_velocity import CPD_LAM_CONSECUTIVE, cpd_velocity, klt_velocity
 
     cam_name = config.klt_camera or inp.take.camera_names[0]
     if cam_name not in inp.rig.names:
         raise InputError(f"--klt-camera {cam_name!r} is not a camera of the take ({', '.join(inp.rig.names)})",
                          fix="name one of the take's cameras")
     camera = inp.rig[cam_name]
+    span = {"klt": 1, "cpd": int(config.cpd_span)}
     rows = {"klt": [], "cpd": []}
     failures = {"klt": {}, "cpd": {}}
     have = set(inp.frames)
-    pairs = [k for k in inp.frames if k + 1 in have]
+    starts = [k for k in inp.frames if any(k + n in have for n in span.values())]
     vdir = out / "velocity"
     vdir.mkdir(parents=True, exist_ok=True)
-    images = {}
-    points_b, points_b_frame = None, None
-    for i, k in enumerate(pairs):
-        t0, t1 = inp.time_s[k], inp.time_s[k + 1]
-        dt, t_mid = t1 - t0, 0.5 * (t0 + t1)
-        v_vent = _vent_velocity(inp, t_mid)
-        # frame k's points were frame b of the pair before
-        pts_a, why_a = points_b if points_b_frame == k else _canopy_points(inp, k, config.velocity_points)
-        pts_b, why_b = points_b = _canopy_points(inp, k + 1, config.velocity_points)
-        points_b_frame = k + 1
+    images, points = {}, {}
+
+    def canopy_points(j):
+        if j not in points:
+            points[j] = _canopy_points(inp, j, config.velocity_points)
+        return points[j]
+
+    for i, k in enumerate(starts):
+        for j in [j for j in points if j < k]:      # frames before k start no more pairs
+            del points[j]
         for method in ("klt", "cpd"):
+            k_b = k + span[method]
+            if k_b not in have:
+                continue
+            t0, t1 = inp.time_s[k], inp.time_s[k_b]
+            dt, t_mid = t1 - t0, 0.5 * (t0 + t1)
             try:
+                (pts_a, why_a), (pts_b, why_b) = canopy_points(k), canopy_points(k_b)
                 if len(pts_a) < 10 or (method == "cpd" and len(pts_b) < 10):
                     raise InputError(f"too few canopy points (frame {k}: {len(pts_a)} {why_a}; "
-                                     f"frame {k + 1}: {len(pts_b)} {why_b})")
+                                     f"frame {k_b}: {len(pts_b)} {why_b})")
                 if method == "klt":
-                    images = {j: images[j] if j in images else _camera_image(inp.take, cam_name, j) for j in (k, k + 1)}
-                    f = klt_velocity(images[k], images[k + 1], pts_a, camera, dt)
+                    images = {j: images[j] if j in images else _camera_image(inp.take, cam_name, j) for j in (k, k_b)}
+                    f = klt_velocity(images[k], images[k_b], pts_a, camera, dt)
                 else:
                     f = cpd_velocity(pts_a, pts_b, dt, plane_R=inp.plane_R, dims=config.cpd_dims,
-                                     max_points=config.cpd_max_points, seed=k)
+                                     max_points=config.cpd_max_points, seed=k,
+                                     lam=CPD_LAM_CONSECUTIVE / span["cpd"])
+                v_vent = _vent_velocity(inp, t_mid)
                 rel = f.subtract(v_vent) if v_vent is not None else None
                 rows[method].append(_velocity_row(k, t_mid, f, rel, inp.plane_R))
                 nan3 = np.full(3, np.nan)
                 np.savez_compressed(
                     vdir / f"{method}_{k:06d}.npz", positions=f.positions, velocity=f.velocity, valid=f.valid,
                     velocity_rel=rel.velocity if rel is not None else np.full_like(f.velocity, np.nan),
-                    vent_velocity=v_vent if v_vent is not None else nan3, dt_s=dt,
+                    vent_velocity=v_vent if v_vent is not None else nan3, dt_s=dt, frame_b=k_b,
                     plane_normal=f.plane_normal if f.plane_normal is not None else nan3)
             except ChuteScopeError as e:
                 failures[method][k] = str(e)
                 rows[method].append([k, t_mid, 0] + [float("nan")] * 5)
         if progress:
-            progress(i + 1, len(pairs), f"velocity pair {k}-{k + 1}")
+            progress(i + 1, len(starts), f"velocity pairs from frame set {k}")
     return rows, failures
 
 
@@ -443,6 +491,9 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
         raise InputError(f"velocity points {config.velocity_points!r}: give skirt or all")
     if config.profile_cloud not in ("pairwise", "triplet"):
         raise InputError(f"profile cloud {config.profile_cloud!r}: give pairwise or triplet")
+    if isinstance(config.cpd_span, bool) or not isinstance(config.cpd_span, int) or config.cpd_span < 1:
+        raise InputError(f"CPD span {config.cpd_span!r}: give a whole number of frame sets >= 1",
+                         fix="--cpd-span 1 registers consecutive clouds")
     started = time.time()
     inp = _Inputs(take, config)
     out = products_dir(take)
@@ -461,7 +512,7 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
                      + f" {np.round(inp.pivot, 3).tolist()}; give --pivot X,Y,Z (the line confluence, world "
                        "frame) for the canopy's own tilt")
     files = {}
-    area_rows, estimates = _area(inp, config, progress)
+    area_rows, estimates, silhouettes = _area(inp, config, progress)
     files["area"] = str(_write_csv(out / "area.csv", AREA_COLUMNS, area_rows))
     files["tilt"] = str(_write_csv(out / "tilt.csv", TILT_COLUMNS, _tilt(inp)))
     vel_failures = {}
@@ -489,7 +540,14 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
                      "hull_bias_removed_percent": _stats(100 * a.noise_bias_m2 / a.area_m2 for a in estimates.values()
                                                          if math.isfinite(a.area_m2)),
                      "sigma_m2": _stats(a.sigma_m2 for a in estimates.values()),
-                     "sigma_mc_m2": _stats(a.sigma_mc_m2 for a in estimates.values())},
+                     "sigma_mc_m2": _stats(a.sigma_mc_m2 for a in estimates.values()),
+                     "silhouette": {"computed": config.silhouette, "window_s": config.silhouette_window_s,
+                                    "frames_ok": sum(math.isfinite(v.area_m2) for v in silhouettes.values()),
+                                    "cloud_over_silhouette": _stats(estimates[k].area_m2 / v.area_m2
+                                                                    for k, v in silhouettes.items()
+                                                                    if v.area_m2 > 0),
+                                    "failed": {str(k): v.status for k, v in silhouettes.items()
+                                               if not math.isfinite(v.area_m2)}}},
             "tilt": {"file": files["tilt"], "frames_ok": int(sum(inp.vent_smooth(k) is not None for k in inp.frames))},
             "skirt": {"file": files["skirt"], "frames_ok": sum(r[-1] == "ok" for r in skirt_rows),
                       "axis": inp.plane_R[2].tolist(),   # contours are drawn on the plane normal to it
@@ -502,6 +560,7 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
     }
     for method, failed in vel_failures.items():
         summary["products"][f"velocity_{method}"] = {"file": files.get(f"velocity_{method}"),
+                                                     "span": config.cpd_span if method == "cpd" else 1,
                                                      "frames_ok": sum(1 for r in vel_rows[method] if r[2] > 0),
                                                      "failed": {str(k): v for k, v in failed.items()}}
     truth_file = take.root / "truth" / "truth.toml"

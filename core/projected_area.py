@@ -71,6 +71,7 @@ class AreaEstimate:
     status: str = "ok"
     hull_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # hull polygon, projection frame
     rejected: dict = field(default_factory=dict)                            # reason -> count
+    kept_p: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))    # cleaned points, projection frame
 
     @classmethod
     def failed(cls, status: str, n_points: int = 0, rejected: dict | None = None) -> "AreaEstimate":
@@ -232,5 +233,5 @@ def projected_area(clouds: FrameClouds, rig: Rig, *, plane_R: np.ndarray, origin
     return AreaEstimate(area_m2=area, area_hull_m2=area_hull, area_tight_m2=tight,
                         sigma_m2=sigma_prop, sigma_mc_m2=float(at_one.std(ddof=1)),
                         noise_bias_m2=area_hull - area, n_points=n, n_boundary=len(hull.vertices),
-                        hull_xy=poly, rejected=rejected)
+                        hull_xy=poly, rejected=rejected, kept_p=p[keep])
 

@@ -440,7 +440,8 @@ _SUMMARY_SAID = {"file", "frames_ok", "failed", "area_m2", "hull_bias_removed_pe
                  "axis", "status", "frames", "n_frames", "n_samples", "cloud", "frame_of_reference", "reference",
                  "reason"}
 PLOT_CAPTIONS = {
-    "area": "Bias-corrected area per frame set with its ±1σ band, the area smoothed in time (red), the convex "
+    "area": "Bias-corrected area per frame set with its ±1σ band, the area smoothed in time (red), the area "
+            "from the cameras' silhouettes at the cloud's level (brown), the convex "
             "hull and tight boundary it is corrected from, and the truth (black) on a synthetic take; below, σ "
             "propagated analytically and by Monte Carlo.",
     "area_tilt": "Area and tilt over time, and area against tilt (colour: time).",
@@ -593,6 +594,9 @@ def _figures(key: str, pdir: Path, summary_products: dict) -> dict:
         rows.append(("area, median (min – max)", _spread(a, 2, "m²")))
         if t.any_finite("area_smooth_m2"):
             rows.append(("area smoothed in time, median (min – max)", _spread(t.num("area_smooth_m2"), 2, "m²")))
+        if t.any_finite("area_silhouette_m2"):
+            rows.append(("area from the silhouettes, median (min – max)",
+                         _spread(t.num("area_silhouette_m2"), 2, "m²")))
         rows.append(("convex hull / tight boundary, median", f"{fmt(_median(t.num('area_hull_m2')), 2)} / "
                                                              f"{fmt(_median(t.num('area_tight_m2')), 2)} m²"))
         bias = _summary_stat(info, "hull_bias_removed_percent", 2, "%")
@@ -939,6 +943,7 @@ def _truth_area_table(truth: dict | None, errors: dict | None) -> tuple[dict | N
     truth = truth if isinstance(truth, dict) else {}
     series = [("estimate", "per frame (bias-corrected area)", True),
               ("smoothed", "smoothed in time", True),
+              ("silhouette", "from the silhouettes, at the cloud's level", True),
               ("hull", "convex hull (before the bias correction)", False),
               ("tight", "tight boundary", False)]
     rows, verdicts, computed = [], [], False
@@ -962,7 +967,7 @@ def _truth_area_table(truth: dict | None, errors: dict | None) -> tuple[dict | N
             detail = f"max |error| {_pct(st.get('max_abs_percent'))} (limit {lim:g} %), " \
                      f"{_share(within)} of {st.get('n')} frame sets within"
             verdicts.append({"label": f"area, {label.rstrip(' *')}", "verdict": verdict, "detail": detail})
-    rest = {k: v for k, v in truth.items() if k not in {"estimate", "smoothed", "hull", "worst_frames",
+    rest = {k: v for k, v in truth.items() if k not in {"estimate", "smoothed", "silhouette", "hull", "worst_frames",
                                                         "per_frame_error_percent"}}
     if not rows:
         return None, verdicts, rest

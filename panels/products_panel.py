@@ -44,6 +44,8 @@ def frame_lines(obj, frame: int) -> list[tuple[str, str]]:
             parts.append(f"smooth {_f(v['area_smooth_m2'], 3)}")
         if parts:
             lines.append(("", "  ".join(parts) + " m²"))
+        if v["area_silhouette_m2"] is not None:
+            lines.append(("", f"from the silhouettes {_f(v['area_silhouette_m2'], 3)} m²"))
         if v["area_sigma_mc_m2"] is not None:
             lines.append(("", f"σ Monte Carlo {_f(v['area_sigma_mc_m2'], 3)} m²"))
     else:

@@ -2,7 +2,7 @@
 
     products_accuracy(take_root, products_dir) -> dict
 
-* area: area_m2 and the hull's area_hull_m2 against truth/area.csv (the exact projected area
+* area: area_m2, area_smooth_m2, area_silhouette_m2 and the hull's area_hull_m2 against truth/area.csv (the exact projected area
   of the true mesh onto the same plane), per cent, per frame and summarised;
 * tilt: tilt_deg against truth/motion.csv tilt_deg (canopy axis vs the projection axis);
 * velocity: each method's per-point field (products/velocity/*.npz) against the true velocity
@@ -51,7 +51,7 @@ def _percent_stats(errors: np.ndarray, within: float) -> dict:
 def area_accuracy(root: Path, products: Path) -> dict:
     fps, n_slots = _slots(root)
     true = {int(r["frame"]): float(r["area_m2"]) for r in _rows(root / "truth" / "area.csv")}
-    frames, est, hull, smooth = [], [], [], []
+    frames, est, hull, smooth, sil = [], [], [], [], []
     for r in _rows(products / "area.csv"):
         s = _slot(float(r["time_s"]), fps)
         if s in true:
@@ -59,10 +59,11 @@ def area_accuracy(root: Path, products: Path) -> dict:
             est.append(100 * (_num(r["area_m2"]) / true[s] - 1))
             hull.append(100 * (_num(r["area_hull_m2"]) / true[s] - 1))
             smooth.append(100 * (_num(r.get("area_smooth_m2", "")) / true[s] - 1))
-    est, hull, smooth = np.array(est), np.array(hull), np.array(smooth)
+            sil.append(100 * (_num(r.get("area_silhouette_m2", "")) / true[s] - 1))
+    est, hull, smooth, sil = np.array(est), np.array(hull), np.array(smooth), np.array(sil)
     worst = [int(frames[i]) for i in np.argsort(-np.nan_to_num(np.abs(est), nan=-1))[:5]] if frames else []
     return {"estimate": _percent_stats(est, 2.0), "hull": _percent_stats(hull, 2.0),
-            "smoothed": _percent_stats(smooth, 2.0),
+            "smoothed": _percent_stats(smooth, 2.0), "silhouette": _percent_stats(sil, 2.0),
             "worst_frames": worst, "per_frame_error_percent": dict(zip(map(str, frames), np.round(est, 3).tolist()))}
 
 
@@ -99,12 +100,13 @@ def velocity_accuracy(root: Path, products: Path) -> dict:
                 continue
             d = np.load(f)
             s = _slot(float(r["time_s"]) - 0.5 * float(d["dt_s"]), fps)
-            if s + 1 >= n_slots:
+            span = max(1, round(float(d["dt_s"]) * fps))   # the pair's slots apart (CPD: --cpd-span)
+            if s + span >= n_slots:
                 continue
             ok = d["valid"] & np.all(np.isfinite(d["velocity"]), axis=1)
             if not ok.any():
                 continue
-            v_true, dist = true_surface_velocity(root, s, d["positions"][ok])
+            v_true, dist = true_surface_velocity(root, s, d["positions"][ok], dt_frames=span)
             on = dist < 0.5   # points on the canopy (not lines, not gross depth errors)
             v, v_true = d["velocity"][ok][on], v_true[on]
             normal = d["plane_normal"] if np.all(np.isfinite(d["plane_normal"])) else None
@@ -112,7 +114,7 @@ def velocity_accuracy(root: Path, products: Path) -> dict:
             err.append(np.linalg.norm(v - v_true_in, axis=1))
             speed_true.append(np.linalg.norm(v_true_in, axis=1))
             if np.all(np.isfinite(d["vent_velocity"])):
-                vent_true = _in_plane(true_vent_velocity(root, s), normal)
+                vent_true = _in_plane(true_vent_velocity(root, s, dt_frames=span), normal)
                 rel = d["velocity_rel"][ok][on]
                 err_rel.append(np.linalg.norm(rel - (v_true_in - vent_true), axis=1))
                 speed_rel_true.append(np.linalg.norm(v_true_in - vent_true, axis=1))

@@ -8,8 +8,8 @@ NaN cells, a failed row whose status has commas in it, a velocity pair that fail
 without a contour). Keys are float32 and the files keep 6 decimals, so values compare to
 float32 rounding of the written numbers.
 """
-import json
 import csv
+import json
 import math
 import sys
 import time
@@ -112,7 +112,7 @@ def expected_products():
     k = np.arange(N_SETS, dtype=float)
     area = {"area_m2": 10 + k, "area_hull_m2": 10.5 + k, "sigma_m2": 0.1 + 0.01 * k, "area_tight_m2": 9 + k,
             "sigma_mc_m2": np.full(N_SETS, 0.05), "n_points": 100 + k, "n_boundary": np.full(N_SETS, 20.0),
-            "area_normalized": (10 + k) / 15, "area_smooth_m2": 10.1 + k}
+            "area_normalized": (10 + k) / 15, "area_smooth_m2": 10.1 + k, "area_silhouette_m2": 10.05 + k}
     for col in area:
         area[col][2] = NAN
     area["n_points"][2] = 12
@@ -266,6 +266,27 @@ def test_values_and_statuses_at_a_frame_are_exact_keys_or_none(scene, small_take
     assert values["tilt_deg"] == pytest.approx(9.0, rel=1e-6) and values["area_status"] == "ok"
 
 
+def test_a_cpd_span_keys_each_pair_at_its_own_mid_time(scene, small_take):
+    # `products --cpd-span 4`: pair k -> k+4 at k + 2; KLT stays at k + 0.5
+    from chutescope.addon.product_keys import product_value_at, products_object
+
+    out = write_products(small_take)
+    (out / "products_summary.json").write_text(json.dumps(
+        {"products": {"velocity_cpd": {"span": 4}, "velocity_klt": {"span": 1}}}))
+    try:
+        assert bpy.ops.chutescope.import_products() == {"FINISHED"}
+        obj = products_object(scene)
+        cpd = expected_products()["velocity_cpd"]["median_speed_m_s"]
+        keys = _keys(obj, "speed_cpd_m_s")
+        finite = np.isfinite(cpd)
+        np.testing.assert_array_equal(keys[:, 0], (np.arange(len(cpd)) + 2.0)[finite].astype(np.float32))
+        assert _keys(obj, "speed_klt_m_s")[0, 0] == 0.5
+        k = int(np.flatnonzero(finite)[0])
+        assert product_value_at(obj, "speed_cpd_m_s", k) == pytest.approx(cpd[k], rel=1e-6)
+    finally:
+        (out / "products_summary.json").unlink()
+
+
 def test_import_again_replaces_the_keys_and_drops_what_is_gone(scene, small_take):
     from chutescope.addon.product_keys import products_object
     from chutescope.addon.skirt_curves import skirt_object
@@ -391,6 +412,7 @@ def test_panel_shows_the_current_frame_values_with_units(scene, small_take, chec
     assert "Frame 0" in labels
     assert "Area: 10.000 ± 0.100 m²" in labels
     assert "    hull 10.500  tight 9.000  smooth 10.100 m²" in labels
+    assert "    from the silhouettes 10.050 m²" in labels
     assert "Tilt: 5.00°  azimuth 0.0°" in labels
     assert "Skirt: diameter 8.000 m  height -3.000 m" in labels
     assert "KLT: median 1.000 m/s  p95 2.000  rel. vent 0.500" in labels

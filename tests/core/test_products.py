@@ -79,6 +79,10 @@ def test_area_and_tilt_against_truth(products):
     area = truth["area"]
     assert area["estimate"]["max_abs_percent"] < 4.0 and abs(area["estimate"]["mean_percent"]) < 1.2
     assert area["smoothed"]["max_abs_percent"] < 2.0
+    # the silhouettes at the cloud's level: sd 0.3 %, max 0.96 % over 100 sets (README); here
+    # the level is the median of only 10 frame sets' cloud areas (mean -1.2 %, max 1.9 %)
+    assert area["silhouette"]["n"] == 10 and area["silhouette"]["max_abs_percent"] < 2.0
+    assert area["silhouette"]["std_percent"] < 0.6 * area["estimate"]["std_percent"]
     assert area["hull"]["mean_percent"] > area["estimate"]["mean_percent"] + 1.5
     # tilt about the line confluence from the smoothed vent
     assert truth["tilt"]["n"] >= 10 and truth["tilt"]["max_abs_deg"] < 0.2
@@ -109,3 +113,29 @@ def test_take_without_clouds_says_what_to_run(tmp_path):
     with pytest.raises(InputError) as e:
         run_products(root)
     assert "reconstruct" in str(e.value)
+
+
+def test_cpd_over_a_span_of_frame_sets_measures_the_mean_velocity(products, tmp_path):
+    # consecutive clouds move ~3 cm against ~0.1 m of lateral noise (README); 5 frame sets apart
+    # the motion is 5 times larger and the error against the truth's mean velocity over the
+    # same span must fall well below the consecutive pairs'
+    root, summary = products
+    copy = tmp_path / "take"
+    shutil.copytree(root, copy)
+    spanned = run_products(copy, ProductsConfig(pivot=_confluence(copy), cpd_span=5, report=False))
+    rows = _rows(copy / "analysis" / "products" / "velocity_cpd.csv")
+    assert rows and all(int(r["frame"]) + 5 < 10 for r in rows)
+    d = np.load(copy / "analysis" / "products" / "velocity" / f"cpd_{int(rows[0]['frame']):06d}.npz")
+    assert int(d["frame_b"]) == int(rows[0]["frame"]) + 5
+    one, five = summary["truth"]["velocity"]["cpd"], spanned["truth"]["velocity"]["cpd"]
+    print(f"CPD RMS error: consecutive {one['rms_error_m_s']:.2f} m/s, 5 apart {five['rms_error_m_s']:.2f} m/s")
+    assert five["pairs"] >= 3
+    assert five["rms_error_m_s"] < 0.6 * one["rms_error_m_s"], (one, five)
+    # KLT is not spanned: the same consecutive pairs in both runs
+    assert spanned["truth"]["velocity"]["klt"]["pairs"] == summary["truth"]["velocity"]["klt"]["pairs"]
+
+
+def test_cpd_span_must_be_a_whole_number_of_frame_sets(analysed_take):
+    with pytest.raises(InputError) as e:
+        run_products(analysed_take, ProductsConfig(cpd_span=0, velocity=True, report=False))
+    assert "CPD span" in str(e.value)
