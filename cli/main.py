@@ -260,6 +260,8 @@ def cmd_reconstruct(args) -> int:
                   f"{', held at the calibration' if weak.get('held_at_calibration') else ''}")
         for note in pose.get("notes", []):
             print(f"  note: {note}")
+        if pose.get("computed_again_because") and pose["status"] == "computed":
+            print(f"  computed again: {', '.join(pose['computed_again_because'])} changed since the stored one")
     else:
         print(f"pose correction {pose.get('status')}: {pose.get('reason', '')}".rstrip(": "))
     print(f"frame sets: {result['frames_done']} reconstructed, {result['frames_skipped']} already finished, "

@@ -9,7 +9,9 @@ Stages (paper 001, Sec. IV.C):
    enough for the in-flight drift (`pose_search_deg`), a random sample of up to
    `max_triplets` of them, and the rotations of cameras 2..N refined (core.pose_correction).
    The corrected rig is written beside its report and used by every frame; a later run reuses
-   it unless asked to redo it.
+   it unless asked to redo it or unless what it was computed from changed (the calibration,
+   the matching options, masks, flat field, pose_frames, pose_search_deg, fit_weak,
+   max_triplets, seed: the report's `inputs`; `computed_again_because` names the change).
 2. Per frame set: features, pairwise matches with the tight gate, triplets, triangulation,
    cleaning (core.reconstruction). Each frame is a pure function of (take, frame set, options,
    rig file), so it runs in a process pool or on a Dask cluster; a finished frame is skipped by
@@ -178,6 +180,19 @@ def _stamp(options: dict, rig_file: str | None, flat_field: bool, masks: dict) -
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _pose_inputs(take: Take, config: ReconstructConfig, flat_field: bool) -> dict:
+    """What the pose correction is a function of, besides the frame range (the correction is
+    one per take: a later run over other frames reuses it). A stored report whose inputs
+    differ is computed again."""
+    digest = lambda data: hashlib.sha256(data).hexdigest()[:16]
+    return {"calibration_sha": digest(Path(take.calibration).read_bytes()),
+            "options_sha": digest(json.dumps(config.options_dict(), sort_keys=True, default=str).encode()),
+            "masks": {n: str(p) for n, p in sorted(config.masks.items())},
+            "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
+            "fit_weak": bool(config.fit_weak), "max_triplets": int(config.max_triplets), "seed": int(config.seed),
+            "flat_field": bool(flat_field)}
+
+
 def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_field: bool, workers, scheduler,
                 progress) -> tuple[str | None, dict]:
     """Corrected rig file (or None) and the report."""
@@ -189,10 +204,17 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     rig_path, report_path = out / POSE_RIG, out / POSE_REPORT
     if not config.pose_correction:
         return None, {"status": "off"}
+    inputs = _pose_inputs(take, config, flat_field)
+    changed = []
     if rig_path.is_file() and report_path.is_file() and not config.redo_pose:
-        report = json.loads(report_path.read_text())
-        # reports before the choice existed were all held
-        if bool(report.get("fit_weak", False)) == config.fit_weak:
+        try:
+            report = json.loads(report_path.read_text())
+        except (OSError, ValueError):
+            report = {}
+        # a report from before the inputs were stored says nothing of them: computed again
+        earlier = report.get("inputs") if isinstance(report.get("inputs"), dict) else {}
+        changed = sorted(k for k in inputs if earlier.get(k) != inputs[k])
+        if not changed:
             return str(rig_path), dict(report, status="reused")
     if len(take.rig) < 3:
         return None, {"status": "skipped", "reason": "pose correction needs three or more cameras"}
@@ -221,7 +243,9 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
                   pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak, flat_field=flat_field,
-                  calibration=str(take.calibration))
+                  calibration=str(take.calibration), inputs=inputs)
+    if changed:
+        report["computed_again_because"] = changed
     out.mkdir(parents=True, exist_ok=True)
     save_rig(pc.rig, rig_path, format="anipose")
     write_atomic(report_path, json.dumps(report, indent=1))

@@ -187,6 +187,24 @@ def _arrays(root, k):
     return {f"{kind}.{a}": getattr(c, a) for kind, c in fc.clouds.items() for a in ("xyz", "reproj_px", "n_views")}
 
 
+def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small_take, tmp_path):
+    from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
+
+    take_dir = tmp_path / "take"
+    shutil.copytree(small_take, take_dir, symlinks=True)
+    run = lambda **kw: run_reconstruction(take_dir, frames="0:3", workers=1,
+                                          config=ReconstructConfig(**kw))["pose_correction"]
+    assert run(pose_frames=3)["status"] == "computed"
+    assert run(pose_frames=3)["status"] == "reused"
+    again = run(pose_frames=2)
+    assert again["status"] == "computed" and again["computed_again_because"] == ["pose_frames"]
+    calibration = take_dir / "calibration.toml"
+    calibration.write_text(calibration.read_text() + "\n# re-saved by another tool\n")
+    again = run(pose_frames=2)
+    assert again["status"] == "computed" and again["computed_again_because"] == ["calibration_sha"]
+    assert run(pose_frames=2)["status"] == "reused"
+
+
 def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
     from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
 
