@@ -59,7 +59,8 @@ class Channel:
 
 def _vel(method: str, label: str) -> list[Channel]:
     t = f"velocity_{method}"
-    pair = f"{label}, pair k -> k+1 keyed at its mid-time k + 0.5"
+    pair = (f"{label}, pair k -> k+N (--cpd-span N, default 1) keyed at its mid-time k + N/2" if method == "cpd"
+            else f"{label}, pair k -> k+1 keyed at its mid-time k + 0.5")
     return [
         Channel(f"speed_{method}_m_s", t, "median_speed_m_s", "m/s",
                 f"Median canopy surface speed by {pair}, metres per second", "VELOCITY", 100.0),

@@ -30,10 +30,11 @@ How.
    (the tilt of the skirt plane).
 3. Area: every outline ray meets that depth; the points, orthographically projected onto
    the projection plane, are a polygon whose shoelace area is the silhouette area of this
-   camera. The frame set's is the median over its cameras.
-4. Scale (`cloud_scaled_series`): the ratio of the cloud's area estimate (area_m2) to the
-   silhouette area, its median over a time window about each frame set, times that frame
-   set's silhouette area. The frame-to-frame detail is the silhouette's, the level the
+   camera.
+4. Scale (`cloud_scaled_series`, per camera: each has its own perspective shortfall): the
+   ratio of the cloud's area estimate (area_m2) to the camera's silhouette area, its median
+   over a time window about each frame set, times that frame set's silhouette area; the
+   products job takes the median over the cameras. The frame-to-frame detail is the silhouette's, the level the
    cloud's over the window. So the series inherits the cloud estimate's bias (README: it is
    unbiased on the 1280x800 synthetic take, -2.9 % at 640x400) and none of its frame noise.
 """
@@ -213,10 +214,12 @@ def silhouette_area(image: np.ndarray, camera: Camera, points_p: np.ndarray, pla
 
 def cloud_scaled_series(times_s, silhouette_m2, cloud_m2, window_s: float) -> np.ndarray:
     """Module docstring step 4: silhouette_m2[k] x the median of cloud_m2 / silhouette_m2 over
-    the frame sets within window_s / 2 of frame set k (NaN where either is missing)."""
+    the frame sets within window_s / 2 of frame set k. NaN where frame set k has no silhouette
+    or the window no ratio; a frame set without a cloud area of its own still gets a value."""
     t = np.asarray(times_s, float)
     sil = np.asarray(silhouette_m2, float)
-    ratio = np.asarray(cloud_m2, float) / sil
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.asarray(cloud_m2, float) / sil
     fin = np.isfinite(ratio)
     out = np.full(len(t), np.nan)
     for i in np.flatnonzero(np.isfinite(sil)):

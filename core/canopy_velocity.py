@@ -7,7 +7,8 @@ Two methods, as in the paper, and the vent velocity used to take out the solid-b
         Lucas-Kanade (forward-backward checked); the pixel motion becomes metres through the
         camera model at each point's depth.
     cpd_velocity(xyz_a, xyz_b, dt_s, ...)   point-set based: coherent point drift (core/cpd.py)
-        deforms cloud k onto cloud k+1, in 2D (the X-Y plane of `plane_R`) or in 3D.
+        deforms cloud k onto cloud k+1 (or any later cloud: dt_s is the pair's time apart), in
+        2D (the X-Y plane of `plane_R`) or in 3D.
     vent_velocity(track_times, track_xyz_smooth, t)   the vent centre's velocity from its
         smoothed track (local quadratic fit), to subtract with VelocityField.subtract.
 
@@ -226,7 +227,7 @@ def cpd_velocity(xyz_a: np.ndarray, xyz_b: np.ndarray, dt_s: float, *, plane_R: 
                  beta: float = 4.0, lam: float = CPD_LAM_CONSECUTIVE, w: float = 0.4, n_eig: int | None = None,
                  max_iter: int = 150, tol: float = 1e-6) -> VelocityField:
     """Velocity of the points of cloud a (frame k) from a non-rigid CPD registration of
-    cloud a onto cloud b (frame k+1): displacement / dt_s.
+    cloud a onto cloud b (frame k+1, or k+N: the products' --cpd-span): displacement / dt_s.
 
     dims=2 registers the clouds' X-Y coordinates in the frame whose rows are plane_R
     (x, y, normal; the paper's in-plane velocity: pass Rig.rig_frame()[0]; None = the world
@@ -250,7 +251,7 @@ def cpd_velocity(xyz_a: np.ndarray, xyz_b: np.ndarray, dt_s: float, *, plane_R: 
     triangulations) must not pull the field."""
     dt = _check_dt(dt_s)
     a = _check_points(xyz_a, "cloud a (frame k)")
-    b = _check_points(xyz_b, "cloud b (frame k+1)")
+    b = _check_points(xyz_b, "cloud b (the later frame)")
     if dims not in (2, 3):
         raise InputError(f"dims = {dims!r}: give 2 (in-plane X-Y) or 3")
     if min(max_points, max_target_points) < 3:

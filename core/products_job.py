@@ -41,6 +41,7 @@ import csv
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -193,7 +194,7 @@ class _Inputs:
 
 
 # ---- products -----------------------------------------------------------------------------------
-def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], dict, dict]:
+def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], dict, tuple[dict, dict]]:
     from .projected_area import projected_area
     from .trajectory import robust_local_fit
 
@@ -218,40 +219,65 @@ def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], d
         smooth = robust_local_fit(np.array([inp.time_s[k] for k in frames]), area, config.area_smooth_window_s, 2)
     else:
         smooth = np.full(len(frames), np.nan)
-    sil = _silhouette_areas(inp, estimates, progress) if config.silhouette else {}
-    fused = cloud_scaled_series([inp.time_s[k] for k in frames], [sil[k].area_m2 if k in sil else np.nan for k in frames],
-                                area, config.silhouette_window_s)
+    per_camera = _silhouette_areas(inp, estimates, progress) if config.silhouette else {}
+    fused, sil_frames, sil_ratios = _silhouette_series(inp, frames, area, per_camera, config.silhouette_window_s)
     for k, a, a_smooth, a_sil in zip(frames, estimates.values(), smooth, fused):
         rows.append([k, inp.time_s[k], a.area_m2, a.area_hull_m2, a.sigma_m2, a.area_tight_m2, a.sigma_mc_m2,
                      a.n_points, a.n_boundary, a.area_m2 / peak if math.isfinite(peak) else float("nan"),
                      a_smooth, a.status, a_sil])
-    return rows, estimates, sil
+    return rows, estimates, (sil_frames, sil_ratios)
 
 
 def _silhouette_areas(inp: _Inputs, estimates: dict, progress) -> dict:
-    """{frame set: SilhouetteArea} (median over its cameras) where the cloud gave an area."""
+    """{camera: {frame set: SilhouetteArea}} for the frame sets where the cloud gave an area."""
     from .area_silhouette import SilhouetteArea, silhouette_area
 
-    out = {}
+    out = {name: {} for name in inp.rig.names}
     todo = [k for k, a in estimates.items() if math.isfinite(a.area_m2)]
     for i, k in enumerate(todo):
-        fs = inp.take.time_base.frame_set(k)
-        per_camera = []
-        for name, index in fs.frames.items():
-            if index is None or name not in inp.rig.names:
+        for name, index in inp.take.time_base.frame_set(k).frames.items():
+            if index is None or name not in out:
                 continue
             try:
                 image = inp.take.read_frame(name, index)
-            except ChuteScopeError:
-                continue          # an unreadable frame is the reconstruction's gap already
-            per_camera.append(silhouette_area(image, inp.rig[name], estimates[k].kept_p, inp.plane_R,
-                                              inp.plane_origin))
-        found = [s.area_m2 for s in per_camera if math.isfinite(s.area_m2)]
-        out[k] = SilhouetteArea(float(np.median(found)), "ok") if found else \
-            SilhouetteArea(float("nan"), "; ".join(s.status for s in per_camera) or "no camera image")
+            except Exception as e:       # a decoder's own error on a corrupt frame: that view only
+                out[name][k] = SilhouetteArea(float("nan"), f"{name} frame {index} unreadable: {e}")
+                continue
+            out[name][k] = silhouette_area(image, inp.rig[name], estimates[k].kept_p, inp.plane_R, inp.plane_origin)
         if progress:
             progress(i + 1, len(todo), f"silhouette frame {k}")
     return out
+
+
+def _silhouette_series(inp: _Inputs, frames: list, cloud_area: np.ndarray, per_camera: dict,
+                       window_s: float) -> tuple[np.ndarray, dict, dict]:
+    """area_silhouette_m2 per frame set: each camera's silhouettes at the cloud's level over the
+    window (each camera has its own perspective shortfall, so a camera missing from a frame set
+    must not shift the level), then the median over the cameras. Also {frame set: (cameras
+    used, why none)} and {camera: median cloud / silhouette ratio} for the summary."""
+    if not per_camera:
+        return np.full(len(frames), np.nan), {}, {}
+    t = [inp.time_s[k] for k in frames]
+    scaled = []
+    for name, by_frame in per_camera.items():
+        own = [by_frame[k].area_m2 if k in by_frame else np.nan for k in frames]
+        scaled.append(cloud_scaled_series(t, own, cloud_area, window_s))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)          # frame sets without any camera
+        fused = np.nanmedian(np.array(scaled), axis=0) if scaled else np.full(len(frames), np.nan)
+    ratios = {}
+    for name, by_frame in per_camera.items():
+        with np.errstate(all="ignore"):
+            ratio = np.array([cloud_area[i] / by_frame[k].area_m2 for i, k in enumerate(frames) if k in by_frame])
+        if np.isfinite(ratio).any():
+            ratios[name] = float(np.nanmedian(ratio))
+    info = {}
+    for i, k in enumerate(frames):
+        used = [name for name, row in zip(per_camera, scaled) if np.isfinite(row[i])]
+        why = "; ".join(by_frame[k].status for by_frame in per_camera.values()
+                        if k in by_frame and by_frame[k].status != "ok")
+        info[k] = (used, why if not used else "")
+    return fused, info, ratios
 
 
 def _tilt(inp: _Inputs) -> list[list]:
@@ -329,6 +355,8 @@ def _velocities(inp: _Inputs, config: ProductsConfig, out: Path, progress) -> tu
     starts = [k for k in inp.frames if any(k + n in have for n in span.values())]
     vdir = out / "velocity"
     vdir.mkdir(parents=True, exist_ok=True)
+    for stale in vdir.glob("*.npz"):     # an earlier run's pair (another span) must not pass for this one's
+        stale.unlink()
     images, points = {}, {}
 
     def canopy_points(j):
@@ -372,6 +400,15 @@ def _velocities(inp: _Inputs, config: ProductsConfig, out: Path, progress) -> tu
         if progress:
             progress(i + 1, len(starts), f"velocity pairs from frame set {k}")
     return rows, failures
+
+
+def _earlier_velocity_entries(out: Path) -> dict:
+    """The velocity entries of the products_summary.json a run without velocities replaces."""
+    try:
+        earlier = json.loads((out / "products_summary.json").read_text()).get("products", {})
+        return {k: v for k, v in earlier.items() if k.startswith("velocity_") and isinstance(v, dict)}
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def _skirt(inp: _Inputs, out: Path) -> tuple[list[list], dict]:
@@ -491,6 +528,10 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
         raise InputError(f"velocity points {config.velocity_points!r}: give skirt or all")
     if config.profile_cloud not in ("pairwise", "triplet"):
         raise InputError(f"profile cloud {config.profile_cloud!r}: give pairwise or triplet")
+    if not (isinstance(config.silhouette_window_s, (int, float)) and math.isfinite(config.silhouette_window_s)
+            and config.silhouette_window_s >= 0):
+        raise InputError(f"silhouette window {config.silhouette_window_s!r}: give seconds >= 0",
+                         fix="--silhouette-window 0.1 (0: each frame set's own cloud level)")
     if isinstance(config.cpd_span, bool) or not isinstance(config.cpd_span, int) or config.cpd_span < 1:
         raise InputError(f"CPD span {config.cpd_span!r}: give a whole number of frame sets >= 1",
                          fix="--cpd-span 1 registers consecutive clouds")
@@ -512,12 +553,13 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
                      + f" {np.round(inp.pivot, 3).tolist()}; give --pivot X,Y,Z (the line confluence, world "
                        "frame) for the canopy's own tilt")
     files = {}
-    area_rows, estimates, silhouettes = _area(inp, config, progress)
+    area_rows, estimates, (silhouettes, silhouette_ratios) = _area(inp, config, progress)
     files["area"] = str(_write_csv(out / "area.csv", AREA_COLUMNS, area_rows))
     files["tilt"] = str(_write_csv(out / "tilt.csv", TILT_COLUMNS, _tilt(inp)))
-    vel_failures = {}
+    vel_failures, earlier_velocity = {}, {}
     if not config.velocity and any((out / f"velocity_{m}.csv").is_file() for m in ("klt", "cpd")):
         notes.append("velocities not computed in this run (--no-velocity): the velocity files are an earlier run's")
+        earlier_velocity = _earlier_velocity_entries(out)    # their span stays known (Blender keys)
     if config.velocity:
         vel_rows, vel_failures = _velocities(inp, config, out, progress)
         for method, rows in vel_rows.items():
@@ -542,12 +584,10 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
                      "sigma_m2": _stats(a.sigma_m2 for a in estimates.values()),
                      "sigma_mc_m2": _stats(a.sigma_mc_m2 for a in estimates.values()),
                      "silhouette": {"computed": config.silhouette, "window_s": config.silhouette_window_s,
-                                    "frames_ok": sum(math.isfinite(v.area_m2) for v in silhouettes.values()),
-                                    "cloud_over_silhouette": _stats(estimates[k].area_m2 / v.area_m2
-                                                                    for k, v in silhouettes.items()
-                                                                    if v.area_m2 > 0),
-                                    "failed": {str(k): v.status for k, v in silhouettes.items()
-                                               if not math.isfinite(v.area_m2)}}},
+                                    "frames_ok": sum(bool(used) for used, _ in silhouettes.values()),
+                                    "cloud_over_silhouette_median": silhouette_ratios,
+                                    "failed": {str(k): why or "no silhouette (no cloud area)"
+                                               for k, (used, why) in silhouettes.items() if not used}}},
             "tilt": {"file": files["tilt"], "frames_ok": int(sum(inp.vent_smooth(k) is not None for k in inp.frames))},
             "skirt": {"file": files["skirt"], "frames_ok": sum(r[-1] == "ok" for r in skirt_rows),
                       "axis": inp.plane_R[2].tolist(),   # contours are drawn on the plane normal to it
@@ -558,6 +598,7 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
         },
         "notes": notes,
     }
+    summary["products"].update(earlier_velocity)
     for method, failed in vel_failures.items():
         summary["products"][f"velocity_{method}"] = {"file": files.get(f"velocity_{method}"),
                                                      "span": config.cpd_span if method == "cpd" else 1,

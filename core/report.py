@@ -646,7 +646,7 @@ def _figures(key: str, pdir: Path, summary_products: dict) -> dict:
                   "95th-percentile speed, median over pairs", "vent subtracted: median speed, median (min – max)",
                   "points tracked per pair, median", "frame pairs without a field"]
         rows = [(label, [per[n][i] for n in columns]) for i, label in enumerate(labels)]
-        failures_label = "frame pairs (k → k+1, by k)"
+        failures_label = "frame pairs (k → k+1, CPD k → k+span; by k)"
     elif key == "skirt":
         t = read_table(pdir / "skirt.csv")
         if t is not None:

@@ -133,9 +133,17 @@ def test_cpd_over_a_span_of_frame_sets_measures_the_mean_velocity(products, tmp_
     assert five["rms_error_m_s"] < 0.6 * one["rms_error_m_s"], (one, five)
     # KLT is not spanned: the same consecutive pairs in both runs
     assert spanned["truth"]["velocity"]["klt"]["pairs"] == summary["truth"]["velocity"]["klt"]["pairs"]
+    # a later run without velocities keeps the files' span known (Blender keys the pairs by it)
+    again = run_products(copy, ProductsConfig(pivot=_confluence(copy), velocity=False, silhouette=False, report=False))
+    assert again["products"]["velocity_cpd"]["span"] == 5
+    assert again["products"]["area"]["silhouette"] == {"computed": False, "window_s": 0.1, "frames_ok": 0,
+                                                       "cloud_over_silhouette_median": {}, "failed": {}}
 
 
-def test_cpd_span_must_be_a_whole_number_of_frame_sets(analysed_take):
+def test_cpd_span_and_silhouette_window_are_checked_before_any_work(analysed_take):
     with pytest.raises(InputError) as e:
         run_products(analysed_take, ProductsConfig(cpd_span=0, velocity=True, report=False))
     assert "CPD span" in str(e.value)
+    with pytest.raises(InputError) as e:
+        run_products(analysed_take, ProductsConfig(silhouette_window_s=float("nan"), report=False))
+    assert "silhouette window" in str(e.value)
