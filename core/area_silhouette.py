@@ -83,18 +83,25 @@ def _ray_samples(r_guess: np.ndarray) -> tuple[np.ndarray, int]:
 def outline_radii(image: np.ndarray, centre_uv, r_guess_px) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(theta (N_RAYS,), radius px, ok) of the outer silhouette edge along N_RAYS rays from
     centre_uv (image pixels as recorded), searched about r_guess_px (scalar or per ray)."""
-    img = image.astype(np.float32)
-    if img.ndim == 3:
-        img = img.mean(axis=2)
-    img = cv2.GaussianBlur(img, (0, 0), BLUR_PX)
     theta = np.linspace(-np.pi, np.pi, N_RAYS, endpoint=False)
     r_guess = np.broadcast_to(np.asarray(r_guess_px, float), theta.shape).copy()
     R, m = _ray_samples(r_guess)
     X = centre_uv[0] + R * np.cos(theta)[:, None]
     Y = centre_uv[1] + R * np.sin(theta)[:, None]
-    H, W = img.shape
+    H, W = image.shape[:2]
     inside = ((X >= 1) & (X <= W - 2) & (Y >= 1) & (Y <= H - 2)).all(axis=1)
-    prof = map_coordinates(img, [Y.ravel(), X.ravel()], order=1, mode="nearest").reshape(X.shape)
+    # only the band the rays sample is blurred (a 4K frame costs ~0.1 s whole); the pad is
+    # wider than the blur kernel, so the samples are those of the whole image blurred
+    pad = 4 + int(np.ceil(3 * BLUR_PX))
+    x0, y0 = (max(0, int(np.floor(np.nanmin(a))) - pad) for a in (X, Y))
+    x1, y1 = (min(n, int(np.ceil(np.nanmax(a))) + pad + 1) for a, n in ((X, W), (Y, H)))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return theta, np.full(N_RAYS, np.nan), np.zeros(N_RAYS, bool)
+    img = image[y0:y1, x0:x1].astype(np.float32)
+    if img.ndim == 3:
+        img = img.mean(axis=2)
+    img = cv2.GaussianBlur(img, (0, 0), BLUR_PX)
+    prof = map_coordinates(img, [(Y - y0).ravel(), (X - x0).ravel()], order=1, mode="nearest").reshape(X.shape)
     tail = max(2, m // 10)
     own_sky = np.median(prof[:, -tail:], axis=1)
     # the sky level from the neighbouring rays too: a ray running along a radial line (the
