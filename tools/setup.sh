@@ -37,7 +37,7 @@ if [ -z "$PY" ]; then
 fi
 
 # open3d dlopens libusb-1.0 at import
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then   # not -q: an early exit SIGPIPEs ldconfig, and pipefail reads that as absent
   command -v apt-get >/dev/null 2>&1 || { echo "setup: install libusb-1.0 (needed by open3d)" >&2; exit 1; }
   apt_install libusb-1.0-0
 fi
