@@ -413,6 +413,18 @@ def cmd_products(args) -> int:
     return 0
 
 
+def _pool_arg(text: str):
+    if text == "auto":
+        return "auto"
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give auto or a whole number of frame sets") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text}: give auto or a whole number >= 0")
+    return n
+
+
 def cmd_fea(args) -> int:
     from ..core.fea_job import run_fea
     from ..core.reconstruct_job import parse_frames
@@ -864,7 +876,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="none: the world frame as given; axis: vent and axis; icp: axis then ICP (default)")
     fea.add_argument("--frames", help="A:B[:STEP] frame sets (default: every frame set with a cloud)")
     fea.add_argument("--pivot", metavar="X,Y,Z", help="the canopy axis runs pivot -> vent (default: the tracking's pivot)")
-    fea.add_argument("--pool", type=int, default=5, help="icp: frame sets on each side that share one fit (default 5)")
+    fea.add_argument("--pool", type=_pool_arg, default="auto", metavar="auto|N",
+                     help="icp: frame sets on each side that share one fit; auto (default): each frame set alone, "
+                          "pooled with 5 on each side only where alone its axial position is not determined to 3 cm")
     fea.add_argument("--axial", default="fit", choices=["fit", "vent", "skirt"],
                      help="icp: the axial position fitted (default), or held at the vent or the skirt")
     fea.add_argument("--align-points", default=None, choices=["triplet", "pairwise", "both"],

@@ -1,7 +1,7 @@
 """`chutescope fea TAKE --mesh FILE`: the measured canopy against an FEA canopy surface.
 
     run_fea(take, mesh_path, *, units="m", align="icp", frames=None, window=None,
-            kind="triplet", pivot=None, fea_axis=None, fea_vent=None, pool=POOL,
+            kind="triplet", pivot=None, fea_axis=None, fea_vent=None, pool="auto",
             hold="auto", axial="fit", twist="auto", align_kind=None) -> summary dict
     align_frames(clouds, vents, pivot, meshes, ...) -> (per-frame alignments, failed, window fit)
 
@@ -14,7 +14,8 @@ side the FEA normals point to: outward, away from the cameras, for a canopy). Th
 `pivot`, else vent_summary.json's tilt_pivot, else the world origin (camera 1).
 
 The surface fit ("icp") of frame set k pools the frame sets within +-pool of it that have a
-cloud and a smoothed vent (each with its own axis step; fea_align.align_window) and weights
+cloud and a smoothed vent (pool="auto", the default: frame set k alone, and +-POOL only where
+alone its axial position is determined worse than POOL_ABOVE_AXIAL_SIGMA_M) (each with its own axis step; fea_align.align_window) and weights
 each point by its triangulation covariance: from the rig the clouds were reconstructed with
 (reconstruct_run.json's rig, else the take's calibration) and each point's cameras and
 reprojection residual (fea_align.cloud_covariances); without a rig (a hand-built take), by
@@ -40,6 +41,7 @@ out. `window` = (first, last) frame set (inclusive) restricts the frames; `frame
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import time
 from pathlib import Path
@@ -59,6 +61,13 @@ COLUMNS = ("frame",) + STAT_COLUMNS
 FIT_COLUMNS = ("frame", "n_fit_points", "n_inliers", "offset_m", "offset_sigma_m", "weighted_mean_signed_m",
                "weighted_mean_sigma_m", "axial_m", "axial_sigma_m", "twist_deg", "twist_sigma_deg", "dofs_fitted")
 POOL = 5                  # frame sets either side pooled into each frame's surface fit
+# pool="auto": a frame set is fitted alone, and pooled with +-POOL only when that fit leaves
+# its axial position less determined than this. Pooling shares one correction of the frames'
+# axis steps, whose axial errors (the smoothed vent's depth) differ frame to frame: measured on
+# the synthetic takes it helps where the cloud is sparse (1280x800: alone 4.6 cm median,
+# sigma ~5 cm; pooled +-5 1.7 cm) and hurts where it is denser (1920x1200: alone 1.5 cm,
+# sigma ~2 cm; pooled 5.0 cm; 3840x2400: alone 0.8 cm, sigma 0.4 cm; pooled +-2 8.4 cm)
+POOL_ABOVE_AXIAL_SIGMA_M = 0.03
 ALIGN_KINDS = ("triplet", "pairwise", "both")
 
 
@@ -146,15 +155,17 @@ def _fit_row(k, fit: dict) -> list:
 
 
 def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=None, align: str = "icp",
-                 pool: int = POOL, hold="auto", axial: str = "fit", twist: str = "auto", fea_axis=None,
+                 pool: int | str = "auto", hold="auto", axial: str = "fit", twist: str = "auto", fea_axis=None,
                  fea_vent=None, window_fit: bool = True, targets=None, path=None, progress=None):
     """(alignments {frame: Alignment}, failed {frame: why}, window fit info or None).
 
     points: {frame: (xyz (n, 3) world, covariances (n, 3, 3) or None)} the points each frame's
     alignment uses; vents: {frame: smoothed vent} (None for align "none"); pivot: the axis pivot;
     meshes: the FEA surface(s), mesh_of(frame) -> index (default 0). For "icp" each frame's
-    surface fit pools the frames within +-pool (fea_align.align_window); the window fit pools all
-    aligned frames. targets: the frames to align (default all; the others only pool)."""
+    surface fit pools the frames within +-pool (fea_align.align_window); pool="auto" fits each
+    frame alone and pools +-POOL only where that leaves the axial position undetermined
+    (POOL_ABOVE_AXIAL_SIGMA_M); the window fit pools all aligned frames. targets: the frames to
+    align (default all; the others only pool)."""
     mesh_of = mesh_of or (lambda k: 0)
     piv = np.asarray(pivot, float)
     alignments, failed, starts = {}, {}, {}
@@ -190,12 +201,25 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
                          mesh=mesh_of(j)) for j in ks]
 
     any_start = next(iter(starts.values()))[0] if starts else None
+    auto = pool == "auto"
     for i, k in enumerate(wanted):
         out, T_axis = starts[k]
-        ks = [j for j in keys if abs(j - k) <= pool]
+        fit_window = functools.partial(align_window, meshes, fea_axis=out.fea_axis, fea_vent=out.fea_vent,
+                                       hold=hold, axial=axial, twist=twist, ref_frame=k, path=path)
         try:
-            transforms, info = align_window(meshes, fit_frames(ks), fea_axis=out.fea_axis, fea_vent=out.fea_vent,
-                                            hold=hold, axial=axial, twist=twist, ref_frame=k, path=path)
+            if auto:
+                ks, alone = [k], None
+                try:
+                    alone = fit_window(fit_frames(ks))
+                    sigma = alone[1].get("fitted", {}).get("axial", {}).get("sigma")
+                except InputError:       # undetermined alone (too few points): pooled below
+                    sigma = None
+                if alone is None or (axial == "fit" and (sigma is None or sigma > POOL_ABOVE_AXIAL_SIGMA_M)):
+                    ks = [j for j in keys if abs(j - k) <= POOL]
+                transforms, info = alone if ks == [k] and alone is not None else fit_window(fit_frames(ks))
+            else:
+                ks = [j for j in keys if abs(j - k) <= pool]
+                transforms, info = fit_window(fit_frames(ks))
             T = transforms[k]
             xyz = points[k][0]
             res = residuals(xyz, meshes[mesh_of(k)], T)
@@ -227,7 +251,7 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
 
 
 def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=None, window=None,
-            kind: str = "triplet", pivot=None, fea_axis=None, fea_vent=None, progress=None, pool: int = POOL,
+            kind: str = "triplet", pivot=None, fea_axis=None, fea_vent=None, progress=None, pool: int | str = "auto",
             hold="auto", axial: str = "fit", twist: str = "auto", align_kind: str | None = None) -> dict:
     t_start = time.time()
     root = _root(take)
@@ -238,8 +262,9 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
     align_kind = kind if align_kind is None else align_kind
     if align_kind not in ALIGN_KINDS:
         raise InputError(f"unknown cloud {align_kind!r} for the alignment", fix="choose " + ", ".join(ALIGN_KINDS))
-    if isinstance(pool, bool) or not isinstance(pool, (int, np.integer)) or pool < 0:
-        raise InputError(f"pool = {pool!r} must be a whole number of frame sets >= 0", fix="give e.g. 5")
+    if pool != "auto" and (isinstance(pool, bool) or not isinstance(pool, (int, np.integer)) or pool < 0):
+        raise InputError(f"pool = {pool!r} must be auto or a whole number of frame sets >= 0",
+                         fix="give auto (the default) or e.g. 5")
     mesh = read_fea_mesh(mesh_path, units=units)
     done = set(finished_frames(clouds_dir)) if clouds_dir.is_dir() else set()
     if not done:
@@ -324,7 +349,7 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
                "extent_differences_median": diff, "mesh_info": mesh.info,
                "sign": "positive on the side the FEA face normals point to (outward for a canopy)",
                "transform": "FEA coordinates (metres) -> take world frame (camera 1)",
-               "options": {"pool": int(pool), "hold": hold if isinstance(hold, str) else list(hold),
+               "options": {"pool": pool if pool == "auto" else int(pool), "hold": hold if isinstance(hold, str) else list(hold),
                            "axial": axial, "twist": twist, "align_kind": align_kind,
                            "weights": ("triangulation covariances from " + str(rig_source)) if rig is not None
                            else ("line of sight and triangulation angle (" + str(rig_source) + ")")

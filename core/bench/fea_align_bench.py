@@ -123,7 +123,9 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
     rig, rig_source = reconstruction_rig(root)
     clouds = root / "analysis" / "clouds"
     frames = [k for k in frames if frame_file(clouds, k).is_file() and k in truth.motion]
-    reach = max([int(o.get("pool", 5)) for o in (options or {}).values()] + [0])
+    from ..fea_job import POOL
+
+    reach = max([POOL if o.get("pool", "auto") == "auto" else int(o["pool"]) for o in (options or {}).values()] + [0])
     targets = list(frames)
     frames = sorted({j for k in targets for j in range(k - reach, k + reach + 1)
                      if frame_file(clouds, j).is_file() and j in truth.motion})
@@ -221,6 +223,7 @@ OPTION_SETS = {
     "icp-pool0": {"align": "icp", "pool": 0},
     "icp-pool2": {"align": "icp", "pool": 2},
     "icp-pool5": {"align": "icp", "pool": 5},
+    "icp-auto": {"align": "icp", "pool": "auto"},
     "icp-pool8": {"align": "icp", "pool": 8},
     "icp-pool5-vent": {"align": "icp", "pool": 5, "axial": "vent"},
     "icp-pool5-skirt": {"align": "icp", "pool": 5, "axial": "skirt"},

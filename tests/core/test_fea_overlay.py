@@ -404,7 +404,7 @@ def test_run_fea_on_a_hand_built_take(tmp_path, scene, suffix, units):
                  **({"binary": True} if suffix == ".stl" else {}))
     back = read_fea_mesh(mesh_file, units=units)
     assert len(back.triangles) == len(scene.fea.triangles)
-    s = run_fea(root, mesh_file, units=units, align="icp")
+    s = run_fea(root, mesh_file, units=units, align="icp", pool=5)
     out = root / "analysis" / "fea"
     with open(out / "comparison.csv") as f:
         rows = list(csv.reader(f))
@@ -432,3 +432,26 @@ def test_run_fea_on_a_hand_built_take(tmp_path, scene, suffix, units):
     # --align none: the FEA file is in the canopy frame, ~45 m from the cloud
     with pytest.raises(InputError, match="far from the measured cloud"):
         run_fea(root, mesh_file, units=units, align="none", frames=[3])
+
+
+def test_pool_auto_fits_a_determined_frame_alone_and_pools_an_undetermined_one(tmp_path, scene, monkeypatch):
+    import meshio
+
+    from chutescope.core import fea_job
+
+    root = _hand_built_take(tmp_path, scene)
+    mesh_file = tmp_path / "fea.ply"
+    meshio.write(str(mesh_file), meshio.Mesh(scene.fea.vertices, [("triangle", scene.fea.triangles.astype(np.int32))]))
+    out = root / "analysis" / "fea"
+    run_fea(root, mesh_file, align="icp")                      # pool="auto" is the default
+    doc = json.loads((out / "alignment.json").read_text())
+    fit = doc["per_frame"]["3"]["fit"]
+    assert doc["options"]["pool"] == "auto"
+    assert fit["pooled_frames"] == [3] and fit["fitted"]["axial"]["sigma"] <= fea_job.POOL_ABOVE_AXIAL_SIGMA_M
+    ang, vent, _ = scene.errors(np.array(doc["per_frame"]["3"]["transform"]))
+    assert ang < 0.1 and vent < 0.02
+    # the same frames when a lone frame's axial sigma counts as undetermined: pooled
+    monkeypatch.setattr(fea_job, "POOL_ABOVE_AXIAL_SIGMA_M", 0.0)
+    run_fea(root, mesh_file, align="icp")
+    doc = json.loads((out / "alignment.json").read_text())
+    assert doc["per_frame"]["3"]["fit"]["pooled_frames"] == [3, 4]
