@@ -434,6 +434,7 @@ def cmd_fea(args) -> int:
     frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
     s = run_fea(take.file.parent, args.mesh, units=args.units, align=args.align, frames=frames,
                 pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None, pool=args.pool, axial=args.axial,
+                fit_scale=args.fit_scale,
                 align_kind=args.align_points)
     w = s["window"]
     print(f"FEA {Path(args.mesh).name} ({args.units}), align {args.align}: {len(s['frames'])} frame sets"
@@ -876,6 +877,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="none: the world frame as given; axis: vent and axis; icp: axis then ICP (default)")
     fea.add_argument("--frames", help="A:B[:STEP] frame sets (default: every frame set with a cloud)")
     fea.add_argument("--pivot", metavar="X,Y,Z", help="the canopy axis runs pivot -> vent (default: the tracking's pivot)")
+    fea.add_argument("--fit-scale", action="store_true",
+                     help="icp: also fit the FEA surface's size (a factor about its vent); held by default")
     fea.add_argument("--pool", type=_pool_arg, default="auto", metavar="auto|N",
                      help="icp: frame sets on each side that share one fit; auto (default): each frame set alone, "
                           "pooled with 5 on each side only where alone its axial position is not determined to 3 cm")

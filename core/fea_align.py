@@ -94,9 +94,10 @@ from .fea_compare import SurfaceQuery, canopy_frame_coordinates, transform_point
 FAR_FRACTION = 0.20       # median |distance| / FEA diameter above this: the mesh is far from the cloud
 SIZE_RATIO = 2.0          # measured / FEA radius outside [1/2, 2]: wrong units or wrong model
 
-DOFS = ("tilt_x", "tilt_y", "twist", "lateral_x", "lateral_y", "axial", "offset", "twist_rate", "axial_rate")
+DOFS = ("tilt_x", "tilt_y", "twist", "lateral_x", "lateral_y", "axial", "offset", "twist_rate", "axial_rate",
+        "log_scale")
 DOF_UNITS = {"tilt_x": "rad", "tilt_y": "rad", "twist": "rad", "lateral_x": "m", "lateral_y": "m",
-             "axial": "m", "offset": "m", "twist_rate": "rad/frame", "axial_rate": "m/frame"}
+             "axial": "m", "offset": "m", "twist_rate": "rad/frame", "axial_rate": "m/frame", "log_scale": "1"}
 AXIAL_ANCHORS = ("fit", "vent", "skirt")
 TWIST_MODES = ("auto", "hold", "fit")
 TUKEY_C = 4.685           # Tukey biweight constant (95 % efficiency for Gaussian residuals)
@@ -494,11 +495,12 @@ def _evaluate(preps, queries, state, diameter, floor_m):
     """Per point (all frames concatenated): residual r = signed distance - offset, signed
     distance d, normal sigma, the lever R c and normal m of its correspondence on the moved
     surface, the on-surface flag, frame index and dt (module docstring)."""
-    R0, t0, b, rates = state
-    out = {k: [] for k in ("r", "d", "sigma", "Rc", "m", "on", "frame", "dt")}
+    R0, t0, b, rates, log_s = state
+    k = float(np.exp(log_s))                  # the FEA surface scaled by k about its vent
+    out = {k_: [] for k_ in ("r", "d", "sigma", "Rc", "m", "on", "frame", "dt")}
     for i, p in enumerate(preps):
         R, t = _frame_motion(R0, t0, rates, p.dt)
-        qs = (p.q - t) @ R                    # into the unmoved canonical surface's coordinates
+        qs = (p.q - t) @ R / k                # into the unmoved canonical surface's coordinates
         sq = queries[p.mesh]
         if p.C is None:
             c, face = sq.closest(qs)
@@ -519,10 +521,11 @@ def _evaluate(preps, queries, state, diameter, floor_m):
             d = np.einsum("ij,ij->i", qs - c, n)
             m = n @ R.T
             var = np.einsum("ni,nij,nj->n", m, p.C, m) + floor_m ** 2
+        d = k * d                             # metres of the world, not of the unscaled surface
         out["r"].append(d - b)
         out["d"].append(d)
         out["sigma"].append(np.sqrt(np.maximum(var, 1e-300)))
-        out["Rc"].append(c @ R.T)
+        out["Rc"].append(k * (c @ R.T))
         out["m"].append(m)
         out["on"].append(on)
         out["frame"].append(np.full(len(qs), i))
@@ -533,7 +536,8 @@ def _evaluate(preps, queries, state, diameter, floor_m):
 def _jacobian(ev, free):
     lever = -np.cross(ev["Rc"], ev["m"])
     J = np.concatenate([lever, -ev["m"], -np.ones((len(ev["r"]), 1)),
-                        (ev["dt"] * lever[:, 2])[:, None], (-ev["dt"] * ev["m"][:, 2])[:, None]], axis=1)
+                        (ev["dt"] * lever[:, 2])[:, None], (-ev["dt"] * ev["m"][:, 2])[:, None],
+                        -np.einsum("ij,ij->i", ev["Rc"], ev["m"])[:, None]], axis=1)
     return J[:, free] / ev["sigma"][:, None]
 
 
@@ -554,11 +558,11 @@ def _solve(preps, queries, state, free, diameter, floor_m, iterations, path, sca
     converged)."""
     from .rotation import rotation_from_rodrigues
 
-    R, t, b, rates = state
+    R, t, b, rates, log_s = state
     rates = np.array(rates, float)
     history, converged, s = [], False, scale
     for it in range(iterations):
-        ev = _evaluate(preps, queries, (R, t, b, rates), diameter, floor_m)
+        ev = _evaluate(preps, queries, (R, t, b, rates, log_s), diameter, floor_m)
         on = ev["on"]
         if on.sum() < len(free) + 3:
             break
@@ -580,12 +584,14 @@ def _solve(preps, queries, state, free, diameter, floor_m, iterations, path, sca
         t = t + full[3:6]
         b = b + full[6]
         rates = rates + full[7:9]
-        step = float(max(np.linalg.norm(full[:3]) * 0.5 * diameter, np.linalg.norm(full[3:6]), abs(full[6])))
+        log_s = log_s + full[9]
+        step = float(max(np.linalg.norm(full[:3]) * 0.5 * diameter, np.linalg.norm(full[3:6]), abs(full[6]),
+                         abs(full[9]) * 0.5 * diameter))
         history.append({"iteration": it, "scale": float(s), "inliers": int((w > 0).sum()), "step_m": step})
         if step < 1e-5 * max(diameter, 1.0) and it > 0:
             converged = True
             break
-    return (R, t, b, rates), s, history, converged
+    return (R, t, b, rates, log_s), s, history, converged
 
 
 def _tukey(u, c=TUKEY_C):
@@ -608,11 +614,11 @@ def _twist_search(preps, queries, state, free, twist_period, diameter, floor_m, 
     extent changes with the twist; a point lost by one start must not count for it)."""
     from .rotation import rot_z
 
-    R0, t0, b0, rates0 = state
+    R0, t0, b0, rates0, log_s0 = state
     keep = [i for i in free if DOFS[i] in ("axial", "offset")]
     trials = []
     for a in np.arange(TWIST_GRID) * (twist_period / TWIST_GRID):
-        st = (rot_z(a) @ R0, t0.copy(), b0, np.array(rates0, float))
+        st = (rot_z(a) @ R0, t0.copy(), b0, np.array(rates0, float), log_s0)
         if keep:
             st, s, _, _ = _solve(preps, queries, st, keep, diameter, floor_m, GRID_ITERATIONS, path)
         else:
@@ -657,13 +663,14 @@ def _covariance(ev, free, s):
 def _values(state) -> np.ndarray:
     from .rotation import rodrigues_from_rotation
 
-    R, t, b, rates = state
-    return np.r_[np.asarray(rodrigues_from_rotation(R), float).reshape(3), t, b, rates]
+    R, t, b, rates, log_s = state
+    return np.r_[np.asarray(rodrigues_from_rotation(R), float).reshape(3), t, b, rates, log_s]
 
 
 def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="auto", axial_m: float | None = None,
                 twist: str = "auto", twist_period: float | None = None, ref_frame=None,
-                iterations: int = FIT_ITERATIONS, floor_m: float = SIGMA_FLOOR_M, path=None) -> dict:
+                iterations: int = FIT_ITERATIONS, floor_m: float = SIGMA_FLOOR_M, fit_scale: bool = False,
+                path=None) -> dict:
     """Weighted robust surface fit (module docstring) of one correction shared by `frames`
     (FitFrame, each from its own T_init) onto `meshes` (each frame's FitFrame.mesh indexes it).
 
@@ -706,6 +713,10 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
         base.discard("twist")
     if axial_m is not None:
         base.add("axial")
+    if not fit_scale:          # the FEA model's size is its own unless the user asks
+        base.add("log_scale")
+    else:
+        base.discard("log_scale")
     if distinct < MIN_RATE_FRAMES:
         base |= {"twist_rate", "axial_rate"}
     if "twist" in base:
@@ -715,7 +726,7 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
     queries = [_SurfaceRays(m, Hinv) for m in meshes]
     preps = [_Prepared(f, H, ref_frame) for f in frames]
     n_all = int(sum(len(p.q) for p in preps))
-    start = (np.eye(3), np.array([0.0, 0.0, axial_m if axial_m is not None else 0.0]), 0.0, np.zeros(2))
+    start = (np.eye(3), np.array([0.0, 0.0, axial_m if axial_m is not None else 0.0]), 0.0, np.zeros(2), 0.0)
     free_of = lambda held: [i for i, name in enumerate(DOFS) if name not in held]
     free = free_of(base)
     if not free:
@@ -779,8 +790,9 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
             "twist_search": search, "window": _residual_summary(ev, w, s, np.ones(len(w), bool), None),
             "per_frame": per_frame}
     _check_determined(info, diameter, len(free), path)
-    R, t, b, rates = state
-    return {"R": R, "t": t, "offset": b, "rates": rates, "H": H, "cov": cov, "info": info}
+    R, t, b, rates, log_s = state
+    return {"R": R, "t": t, "offset": b, "rates": rates, "scale": float(np.exp(log_s)), "H": H, "cov": cov,
+            "info": info}
 
 
 def transform_for(fit: dict, T_init, frame=None) -> np.ndarray:
@@ -788,7 +800,7 @@ def transform_for(fit: dict, T_init, frame=None) -> np.ndarray:
     dt = 0.0 if (frame is None or fit["info"]["ref_frame"] is None) else float(frame - fit["info"]["ref_frame"])
     R, t = _frame_motion(fit["R"], fit["t"], fit["rates"], dt)
     H = fit["H"]
-    return np.asarray(T_init, float) @ H @ _homogeneous(R, t) @ np.linalg.inv(H)
+    return np.asarray(T_init, float) @ H @ _homogeneous(fit.get("scale", 1.0) * R, t) @ np.linalg.inv(H)
 
 
 def _residual_summary(ev, w, s, k, frame) -> dict:
@@ -825,9 +837,10 @@ def _check_sigmas(fitted: dict, diameter, path, when: str = "", factor: float = 
         if name.endswith("_rate"):
             continue
         limit = factor * (np.radians(MAX_SIGMA_ANGLE_DEG) if f["unit"] == "rad"
-                          else MAX_SIGMA_LENGTH_FRACTION * diameter)
+                          else MAX_SIGMA_LENGTH_FRACTION * (diameter if f["unit"] == "m" else 1.0))
         if not (f["sigma"] <= limit):
-            shown = f"{np.degrees(f['sigma']):.3g} deg" if f["unit"] == "rad" else f"{f['sigma']:.3g} m"
+            shown = {"rad": f"{np.degrees(f['sigma']):.3g} deg", "m": f"{f['sigma']:.3g} m"}.get(
+                f["unit"], f"{100 * f['sigma']:.3g} %")
             bad.append(f"{name} (sigma {shown}{when})")
     if bad:
         raise InputError(
@@ -993,7 +1006,7 @@ def _brief(info: dict) -> dict:
 
 
 def align_window(meshes, frames, *, fea_axis=None, fea_vent=None, hold="auto", axial: str = "fit",
-                 twist: str = "auto", ref_frame=None, viewpoint=(0.0, 0.0, 0.0), path=None):
+                 twist: str = "auto", ref_frame=None, viewpoint=(0.0, 0.0, 0.0), fit_scale: bool = False, path=None):
     """(transforms, info): one surface fit pooled over several frame sets. frames: FitFrame
     each with its own T_init (the axis step from its smoothed vent and axis) and mesh index into
     `meshes` (one mesh, or one per FEA step). The correction is shared (with the twist and axial
@@ -1020,6 +1033,7 @@ def align_window(meshes, frames, *, fea_axis=None, fea_vent=None, hold="auto", a
     _check_near({"median_abs_m": med}, diameter, "initial", path)
     axial_m, period, anchor = _fit_options(meshes, frames, fea_axis, fea_vent, axial, twist, viewpoint)
     fit = fit_surface(frames, meshes, fea_axis=fea_axis, fea_vent=fea_vent, diameter=diameter, hold=hold,
-                      axial_m=axial_m, twist=twist, twist_period=period, ref_frame=ref_frame, path=path)
+                      axial_m=axial_m, twist=twist, twist_period=period, ref_frame=ref_frame, fit_scale=fit_scale,
+                      path=path)
     transforms = {f.frame: transform_for(fit, f.T_init, f.frame) for f in frames}
     return transforms, {**fit["info"], "anchor": anchor, "fea_diameter_m": diameter}

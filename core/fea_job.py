@@ -31,7 +31,9 @@ Writes TAKE/analysis/fea/:
                      statistics, the pooled fit over all compared frames ("window_fit"), and the
                      FEA - measured differences of diameter, depth and projected area
     fit.csv          frame,n_fit_points,n_inliers,offset_m,offset_sigma_m,weighted_mean_signed_m,
-                     weighted_mean_sigma_m,axial_m,axial_sigma_m,twist_deg,twist_sigma_deg,dofs_fitted
+                     weighted_mean_sigma_m,axial_m,axial_sigma_m,twist_deg,twist_sigma_deg,dofs_fitted,
+                     scale,scale_sigma (scale: the FEA surface's fitted size factor about its vent
+                     with --fit-scale, 1 held; scale_sigma of its logarithm)
                      (align icp only)
     histogram.png    signed distances of the window
 A frame the alignment refuses (mesh far from the cloud, fit not determined) stops the run with
@@ -59,7 +61,8 @@ from .track_job import read_vent_track
 
 COLUMNS = ("frame",) + STAT_COLUMNS
 FIT_COLUMNS = ("frame", "n_fit_points", "n_inliers", "offset_m", "offset_sigma_m", "weighted_mean_signed_m",
-               "weighted_mean_sigma_m", "axial_m", "axial_sigma_m", "twist_deg", "twist_sigma_deg", "dofs_fitted")
+               "weighted_mean_sigma_m", "axial_m", "axial_sigma_m", "twist_deg", "twist_sigma_deg", "dofs_fitted",
+               "scale", "scale_sigma")
 POOL = 5                  # frame sets either side pooled into each frame's surface fit
 # pool="auto": a frame set is fitted alone, and pooled with +-POOL only when that fit leaves
 # its axial position less determined than this. Pooling shares one correction of the frames'
@@ -151,12 +154,14 @@ def _fit_row(k, fit: dict) -> list:
     return [k, fr.get("n_points"), fr.get("n_inliers"), _num(val("offset")), _num(sig("offset")),
             _num(fr.get("weighted_mean_signed_m")), _num(fr.get("weighted_mean_sigma_m")),
             _num(val("axial")), _num(sig("axial")), _num(val("twist", True)), _num(sig("twist", True)),
-            " ".join(fit.get("dofs_fitted", []))]
+            " ".join(fit.get("dofs_fitted", [])),
+            _num(None if val("log_scale") is None else float(np.exp(val("log_scale")))), _num(sig("log_scale"))]
 
 
 def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=None, align: str = "icp",
                  pool: int | str = "auto", hold="auto", axial: str = "fit", twist: str = "auto", fea_axis=None,
-                 fea_vent=None, window_fit: bool = True, targets=None, path=None, progress=None):
+                 fea_vent=None, window_fit: bool = True, targets=None, fit_scale: bool = False, path=None,
+                 progress=None):
     """(alignments {frame: Alignment}, failed {frame: why}, window fit info or None).
 
     points: {frame: (xyz (n, 3) world, covariances (n, 3, 3) or None)} the points each frame's
@@ -205,7 +210,8 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
     for i, k in enumerate(wanted):
         out, T_axis = starts[k]
         fit_window = functools.partial(align_window, meshes, fea_axis=out.fea_axis, fea_vent=out.fea_vent,
-                                       hold=hold, axial=axial, twist=twist, ref_frame=k, path=path)
+                                       hold=hold, axial=axial, twist=twist, ref_frame=k, fit_scale=fit_scale,
+                                       path=path)
         try:
             if auto:
                 ks, alone = [k], None
@@ -242,7 +248,7 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
         try:
             transforms, info = align_window(meshes, fit_frames(done), fea_axis=any_start.fea_axis,
                                             fea_vent=any_start.fea_vent, hold=hold, axial=axial, twist=twist,
-                                            path=path)
+                                            fit_scale=fit_scale, path=path)
             wfit = {**_brief(info), "per_frame": info["per_frame"],
                     "transforms": {str(k): T.tolist() for k, T in transforms.items()}}
         except InputError as e:
@@ -252,7 +258,8 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
 
 def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=None, window=None,
             kind: str = "triplet", pivot=None, fea_axis=None, fea_vent=None, progress=None, pool: int | str = "auto",
-            hold="auto", axial: str = "fit", twist: str = "auto", align_kind: str | None = None) -> dict:
+            hold="auto", axial: str = "fit", twist: str = "auto", align_kind: str | None = None,
+            fit_scale: bool = False) -> dict:
     t_start = time.time()
     root = _root(take)
     analysis = root / "analysis"
@@ -298,7 +305,8 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
             fit_points[k] = (compared[k], None)
     alignments, failed, wfit = align_frames(fit_points, vents, piv, [mesh], align=align, pool=pool, hold=hold,
                                             axial=axial, twist=twist, fea_axis=fea_axis, fea_vent=fea_vent,
-                                            path=mesh_path, progress=progress if align == "icp" else None)
+                                            fit_scale=fit_scale, path=mesh_path,
+                                            progress=progress if align == "icp" else None)
     if len(use) == 1 and use[0] in failed:
         k = use[0]
         raise InputError(failed[k], path=mesh_path, frame=k,
@@ -350,7 +358,7 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
                "sign": "positive on the side the FEA face normals point to (outward for a canopy)",
                "transform": "FEA coordinates (metres) -> take world frame (camera 1)",
                "options": {"pool": pool if pool == "auto" else int(pool), "hold": hold if isinstance(hold, str) else list(hold),
-                           "axial": axial, "twist": twist, "align_kind": align_kind,
+                           "axial": axial, "twist": twist, "align_kind": align_kind, "fit_scale": bool(fit_scale),
                            "weights": ("triangulation covariances from " + str(rig_source)) if rig is not None
                            else ("line of sight and triangulation angle (" + str(rig_source) + ")")
                            if align == "icp" else None},

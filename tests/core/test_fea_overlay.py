@@ -455,3 +455,23 @@ def test_pool_auto_fits_a_determined_frame_alone_and_pools_an_undetermined_one(t
     run_fea(root, mesh_file, align="icp")
     doc = json.loads((out / "alignment.json").read_text())
     assert doc["per_frame"]["3"]["fit"]["pooled_frames"] == [3, 4]
+
+
+def test_fit_scale_recovers_a_scaled_copy_and_is_held_unless_asked(scene):
+    # the FEA canopy 4 % larger about its vent: held, the size difference stays in the fit's
+    # residuals; with fit_scale the factor comes back and the copy lands on the truth
+    pivot, axis_w = _pivot_axis(scene)
+    vent = np.array([0.0, 0.0, scene.canopy.profile["vent_z"]])
+    S = np.eye(4)
+    S[:3, :3] *= 1.04
+    S[:3, 3] = vent - 1.04 * vent
+    big = SurfaceMesh(vertices=fc.transform_points(S, scene.fea.vertices), triangles=scene.fea.triangles)
+    T_axis = fa.align_mesh(big, scene.cloud, mode="axis", vent_w=scene.vent, axis_w=axis_w).transform
+    frames = [fa.FitFrame(points=scene.cloud, covariances=None, T_init=T_axis)]
+    held_T, held = fa.align_window([big], frames)
+    fit_T, fit = fa.align_window([big], frames, fit_scale=True)
+    assert "log_scale" in held["dofs_held"] and "log_scale" in fit["dofs_fitted"]
+    assert np.exp(fit["fitted"]["log_scale"]["value"]) == pytest.approx(1 / 1.04, rel=2e-3)
+    ang, vent_err, rms = scene.errors(fit_T[None] @ S)
+    assert ang < 0.1 and vent_err < 0.02 and rms < 0.01
+    assert scene.errors(held_T[None] @ S)[2] > 3 * rms
