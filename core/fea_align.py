@@ -553,7 +553,7 @@ def _not_determined(free, path, why):
 
 
 def _solve(preps, queries, state, free, diameter, floor_m, iterations, path, scale=None):
-    """IRLS Gauss-Newton from `state` = (R, t, offset, rates) over the `free` DOFS. scale: a
+    """IRLS Gauss-Newton from `state` = (R, t, offset, rates, log size factor) over the `free` DOFS. scale: a
     fixed robust scale (None: re-estimated each iteration). Returns (state, scale, history,
     converged)."""
     from .rotation import rotation_from_rodrigues
@@ -680,7 +680,8 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
     held), "hold" or "fit". twist_period (radians, the gore angle of gore_period): the twist
     is first searched over one period when it is fitted. ref_frame: the frame
     set the rates are counted from (default: the middle of the frames'). Returns {"R", "t",
-    "offset", "rates", "H", "cov", "info"}: the correction y = R c + t of canonical surface points
+    "offset", "rates", "size_factor", "H", "cov", "info"}: the correction y = k R c + t of canonical
+    surface points (k = size_factor, 1 unless fit_scale)
     c for the reference frame set (transform_for(fit, T_init, frame) for any frame), and the
     report: fitted DOFs with value and sigma, held DOFs, correlation, robust scale, inliers, and
     per frame set the weighted robust mean signed distance with its sigma. Raises InputError when
@@ -715,8 +716,6 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
         base.add("axial")
     if not fit_scale:          # the FEA model's size is its own unless the user asks
         base.add("log_scale")
-    else:
-        base.discard("log_scale")
     if distinct < MIN_RATE_FRAMES:
         base |= {"twist_rate", "axial_rate"}
     if "twist" in base:
@@ -791,7 +790,7 @@ def fit_surface(frames, meshes, *, fea_axis, fea_vent, diameter: float, hold="au
             "per_frame": per_frame}
     _check_determined(info, diameter, len(free), path)
     R, t, b, rates, log_s = state
-    return {"R": R, "t": t, "offset": b, "rates": rates, "scale": float(np.exp(log_s)), "H": H, "cov": cov,
+    return {"R": R, "t": t, "offset": b, "rates": rates, "size_factor": float(np.exp(log_s)), "H": H, "cov": cov,
             "info": info}
 
 
@@ -800,7 +799,7 @@ def transform_for(fit: dict, T_init, frame=None) -> np.ndarray:
     dt = 0.0 if (frame is None or fit["info"]["ref_frame"] is None) else float(frame - fit["info"]["ref_frame"])
     R, t = _frame_motion(fit["R"], fit["t"], fit["rates"], dt)
     H = fit["H"]
-    return np.asarray(T_init, float) @ H @ _homogeneous(fit.get("scale", 1.0) * R, t) @ np.linalg.inv(H)
+    return np.asarray(T_init, float) @ H @ _homogeneous(fit.get("size_factor", 1.0) * R, t) @ np.linalg.inv(H)
 
 
 def _residual_summary(ev, w, s, k, frame) -> dict:
@@ -846,7 +845,8 @@ def _check_sigmas(fitted: dict, diameter, path, when: str = "", factor: float = 
         raise InputError(
             "the FEA alignment is not determined by the measured points: " + ", ".join(bad) +
             f" exceed{'s' if len(bad) == 1 else ''} the limits ({factor * MAX_SIGMA_ANGLE_DEG:g} deg, "
-            f"{100 * factor * MAX_SIGMA_LENGTH_FRACTION:g} % of the {diameter:.3g} m diameter)", path=path,
+            f"{100 * factor * MAX_SIGMA_LENGTH_FRACTION:g} % of the {diameter:.3g} m diameter, "
+            f"{100 * factor * MAX_SIGMA_LENGTH_FRACTION:g} % of the size)", path=path,
             fix="hold those degrees of freedom (the axial position: axial='vent'), pool more frames, "
                 "or use --align axis")
 
@@ -876,6 +876,7 @@ def measured_skirt_shift(frames, fea_axis, fea_vent, fea_skirt_z: float, viewpoi
 
 def _change(T0, T1, vent_fea) -> dict:
     D = T1 @ np.linalg.inv(T0)
+    D[:3, :3] /= np.cbrt(np.linalg.det(D[:3, :3]))     # a fitted size (--fit-scale) is not a rotation
     p = np.asarray(vent_fea, float)
     return {"rotation_deg": rotation_angle_deg(D),
             "vent_shift_m": float(np.linalg.norm(transform_points(T1, p) - transform_points(T0, p)))}
@@ -1014,6 +1015,10 @@ def align_window(meshes, frames, *, fea_axis=None, fea_vent=None, hold="auto", a
     FEA -> world. Raises InputError when the meshes are far from the points or the fit is not
     determined."""
     _check_options(axial, twist)
+    if fit_scale and axial == "skirt":
+        # the anchor puts the unscaled FEA skirt on the rim; scaled about the vent it moves off it
+        raise InputError("a fitted scale and the skirt anchor do not go together", path=path,
+                         fix="use axial='fit' or 'vent' with --fit-scale, or hold the scale")
     meshes = list(meshes)
     frames = list(frames)
     if not frames:

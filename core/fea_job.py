@@ -214,15 +214,25 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
                                        path=path)
         try:
             if auto:
-                ks, alone = [k], None
+                ks, result = [k], None
                 try:
-                    alone = fit_window(fit_frames(ks))
-                    sigma = alone[1].get("fitted", {}).get("axial", {}).get("sigma")
+                    result = fit_window(fit_frames(ks))
                 except InputError:       # undetermined alone (too few points): pooled below
-                    sigma = None
-                if alone is None or (axial == "fit" and (sigma is None or sigma > POOL_ABOVE_AXIAL_SIGMA_M)):
-                    ks = [j for j in keys if abs(j - k) <= POOL]
-                transforms, info = alone if ks == [k] and alone is not None else fit_window(fit_frames(ks))
+                    pass
+                fitted = result[1].get("fitted", {}) if result is not None else {}
+                if result is None or ("axial" in fitted and fitted["axial"]["sigma"] > POOL_ABOVE_AXIAL_SIGMA_M):
+                    pooled_ks = [j for j in keys if abs(j - k) <= POOL]
+                    if len(pooled_ks) > 1:
+                        try:
+                            result, ks = fit_window(fit_frames(pooled_ks)), pooled_ks
+                        except InputError:
+                            if result is None:
+                                raise
+                            # the lone fit passed its own checks: keep it
+                if result is None:
+                    raise InputError(f"frame set {k}: the surface fit is not determined by its points alone and "
+                                     "has no neighbours to pool", path=path, fix="reconstruct more frame sets")
+                transforms, info = result
             else:
                 ks = [j for j in keys if abs(j - k) <= pool]
                 transforms, info = fit_window(fit_frames(ks))

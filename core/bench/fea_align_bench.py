@@ -170,6 +170,7 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
                 T = al.transform
                 Tt = truth.transform(k)
                 a_fit = T[:3, :3] @ al.fea_axis
+                a_fit = a_fit / np.linalg.norm(a_fit)    # a fitted size scales it
                 a_true = Tt[:3, :3] @ np.array([0.0, 0.0, 1.0])
                 v_fit = transform_points(T, al.fea_vent)
                 v_true = transform_points(Tt, al.fea_vent)

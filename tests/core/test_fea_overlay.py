@@ -472,6 +472,11 @@ def test_fit_scale_recovers_a_scaled_copy_and_is_held_unless_asked(scene):
     fit_T, fit = fa.align_window([big], frames, fit_scale=True)
     assert "log_scale" in held["dofs_held"] and "log_scale" in fit["dofs_fitted"]
     assert np.exp(fit["fitted"]["log_scale"]["value"]) == pytest.approx(1 / 1.04, rel=2e-3)
+    # a size is not a rotation: the step report's change of a pure scaling is no rotation
+    assert fa._change(np.eye(4), S, vent)["rotation_deg"] < 1e-6
+    with pytest.raises(InputError) as e:
+        fa.align_window([big], frames, fit_scale=True, axial="skirt")
+    assert "skirt" in str(e.value)
     ang, vent_err, rms = scene.errors(fit_T[None] @ S)
     assert ang < 0.1 and vent_err < 0.02 and rms < 0.01
     assert scene.errors(held_T[None] @ S)[2] > 3 * rms
