@@ -50,6 +50,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from .camera import Camera
 from .errors import InputError
+from .skirt_contour import _fourier_design, _huber_fit
 
 N_RAYS = 1440
 MARGIN_FRACTION = 0.08          # the edge is searched within +-8 % of the first guess
@@ -153,19 +154,6 @@ def _polygon_radius(poly: np.ndarray, centre: np.ndarray, theta: np.ndarray) -> 
     return t.min(axis=1)
 
 
-def _robust_plane_in_angle(theta: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """(a, b, c) of z = a + b cos(theta) + c sin(theta), Huber-reweighted."""
-    A = np.c_[np.ones_like(theta), np.cos(theta), np.sin(theta)]
-    w = np.ones_like(z)
-    coef = np.zeros(3)
-    for _ in range(8):
-        coef = np.linalg.lstsq(A * w[:, None], z * w, rcond=None)[0]
-        e = z - A @ coef
-        s = max(1.4826 * float(np.median(np.abs(e))), 1e-6)
-        w = np.sqrt(1.0 / np.maximum(1.0, np.abs(e) / (1.5 * s)))
-    return coef
-
-
 def _shoelace(xy: np.ndarray) -> float:
     return 0.5 * abs(float(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])))
 
@@ -203,7 +191,7 @@ def silhouette_area(image: np.ndarray, camera: Camera, points_p: np.ndarray, pla
     if rim.sum() < MIN_RIM_POINTS:
         return SilhouetteArea(float("nan"), f"{int(rim.sum())} cloud points at the outline (need {MIN_RIM_POINTS})",
                               used, int(rim.sum()))
-    a, b, c = _robust_plane_in_angle(th_p[rim], P[fin][rim, 2])
+    (a, b, c), _ = _huber_fit(_fourier_design(th_p[rim], 1), P[fin][rim, 2])   # a tilted plane in the angle
     t = theta[ok]
     z_out = a + b * np.cos(t) + c * np.sin(t)
     uv_out = np.c_[centre[0] + r[ok] * np.cos(t), centre[1] + r[ok] * np.sin(t)]

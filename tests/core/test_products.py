@@ -79,7 +79,7 @@ def test_area_and_tilt_against_truth(products):
     area = truth["area"]
     assert area["estimate"]["max_abs_percent"] < 4.0 and abs(area["estimate"]["mean_percent"]) < 1.2
     assert area["smoothed"]["max_abs_percent"] < 2.0
-    # the silhouettes at the cloud's level: sd 0.3 %, max 0.99 % over 100 sets (README); here
+    # the silhouettes at the cloud's level: sd 0.30 %, max 0.99 % over 100 sets (README); here
     # the level is the median of only 10 frame sets' cloud areas (mean -1.1 %, max 1.7 %)
     assert area["silhouette"]["n"] == 10 and area["silhouette"]["max_abs_percent"] < 2.0
     assert area["silhouette"]["std_percent"] < 0.6 * area["estimate"]["std_percent"]
