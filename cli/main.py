@@ -236,7 +236,7 @@ def cmd_reconstruct(args) -> int:
 
     config = ReconstructConfig(pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
                                pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
-                               fit_weak=args.fit_weak_combination,
+                               fit_weak=args.fit_weak_combination, pose_finest_octave=args.pose_finest_octave,
                                max_triplets=args.max_triplets, flat_field=args.flat_field,
                                masks=_pairs(args.mask, "--mask"), redo=args.redo)
     if args.depth_range:
@@ -779,6 +779,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fit the least determined combination of the pose angles (it moves every depth by the "
                           "same fraction) like the others; by default it is held at the calibration's value when "
                           "it is 5x less determined than the next")
+    rec.add_argument("--pose-finest-octave", action="store_true",
+                     help="pose correction uses only triplets whose keypoints all come from SIFT's finest octave "
+                          "(size below 3.6 px): coarser keypoints average over depth edges and bias the weak "
+                          "combination; for --fit-weak-combination on footage without suspension lines in view")
     rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
     rec.set_defaults(func=cmd_reconstruct)
 

@@ -11,7 +11,10 @@ Stages (paper 001, Sec. IV.C):
    The corrected rig is written beside its report and used by every frame; a later run reuses
    it unless asked to redo it or unless what it was computed from changed (the calibration,
    the matching options, masks, flat field, pose_frames, pose_search_deg, fit_weak,
-   max_triplets, seed: the report's `inputs`; `computed_again_because` names the change).
+   finest_octave, max_triplets, seed: the report's `inputs`; `computed_again_because` names
+   the change). `pose_finest_octave` keeps only triplets whose keypoints all come from SIFT's
+   finest octave: on rendered footage without thin occluders, the free fit of the weak
+   combination from them is unbiased where the coarser keypoints bias it (README, Accuracy).
 2. Per frame set: features, pairwise matches with the tight gate, triplets, triangulation,
    cleaning (core.reconstruction). Each frame is a pure function of (take, frame set, options,
    rig file), so it runs in a process pool or on a Dask cluster; a finished frame is skipped by
@@ -50,6 +53,7 @@ class ReconstructConfig:
     pose_frames: int = 40              # complete frame sets sampled for pose correction
     pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
     fit_weak: bool = False             # fit the least determined combination of angles instead of holding it
+    pose_finest_octave: bool = False   # pose triplets only from keypoints of SIFT's finest octave
     max_triplets: int = 100_000
     seed: int = 0
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
@@ -145,14 +149,15 @@ def _masks(config_masks: dict) -> dict | None:
 
 
 def pose_task(root: str, options: dict, gate_px_per_camera: list[float], flat_field: bool, masks: dict,
-              k: int) -> dict:
+              finest_octave: bool, k: int) -> dict:
     take = _take(root)
     images, full, missing = _read_set(take, k, flat_field)
     if missing:
         raise InputError(f"frame set is incomplete ({', '.join(f'{n}: {m}' for n, m in missing.items())})", frame=k)
     rig = take.rig
     gate = float(max(gate_px_per_camera))
-    xn, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks))
+    xn, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks),
+                               finest_octave=finest_octave)
     return {"frame": k, "xn": xn, "stats": stats}
 
 
@@ -189,7 +194,8 @@ def _pose_inputs(take: Take, config: ReconstructConfig, flat_field: bool) -> dic
             "options_sha": digest(json.dumps(config.options_dict(), sort_keys=True, default=str).encode()),
             "masks": {n: str(p) for n, p in sorted(config.masks.items())},
             "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
-            "fit_weak": bool(config.fit_weak), "max_triplets": int(config.max_triplets), "seed": int(config.seed),
+            "fit_weak": bool(config.fit_weak), "finest_octave": bool(config.pose_finest_octave),
+            "max_triplets": int(config.max_triplets), "seed": int(config.seed),
             "flat_field": bool(flat_field)}
 
 
@@ -226,7 +232,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
     gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
              for c in take.rig]
-    task = functools.partial(pose_task, str(take.root), config.options_dict(), gates, flat_field, config.masks)
+    task = functools.partial(pose_task, str(take.root), config.options_dict(), gates, flat_field, config.masks,
+                             config.pose_finest_octave)
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
     xs, owners = [], []
@@ -242,7 +249,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     except InputError as e:
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
-                  pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak, flat_field=flat_field,
+                  pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak,
+                  finest_octave=config.pose_finest_octave, flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)
     if changed:
         report["computed_again_because"] = changed

@@ -16,6 +16,7 @@ import numpy as np
 from .camera import Rig
 from .cloud_store import Cloud, FrameClouds
 from .features import Features, SiftOptions, detect_sift
+from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
 from .tracks import build_tracks
 from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, triangulate
@@ -195,14 +196,25 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
 
 
 def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
-                   options: ReconstructOptions, gate_px: float, masks=None) -> tuple[np.ndarray, dict]:
+                   options: ReconstructOptions, gate_px: float, masks=None,
+                   finest_octave: bool = False) -> tuple[np.ndarray, dict]:
     """Undistorted normalized coordinates (n, V, 2) of the cycle-consistent tracks of one
     complete frame set, matched with a wide epipolar gate (the rig's poses are not trusted
-    yet): the input of pose correction."""
+    yet): the input of pose correction. `finest_octave`: only tracks whose keypoints all come
+    from SIFT's finest octave (coarser ones average the image over regions that straddle depth
+    edges, which biases the weakly determined combination of the angles)."""
     ff = frame_features(images, full_scales, rig, options.sift, masks)
     pairs = match_all_pairs(ff, rig, options.match, gate_px=gate_px)
     tracks = build_tracks(pairs, [len(f) for f in ff.features])
     F = tracks.features
+    n_tracks_all = len(F)
+    if finest_octave:
+        limit = finest_octave_size_px(options.sift)
+        fine = np.ones(len(F), bool)
+        for v in range(len(rig)):
+            s = F[:, v] >= 0
+            fine[s] &= ff.features[v].size[F[s, v]] < limit
+        F = F[fine]
     xn = np.full((len(F), len(rig), 2), np.nan)
     for v in range(len(rig)):
         s = F[:, v] >= 0
@@ -210,4 +222,6 @@ def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float],
     stats = {"n_features": {f.camera: len(f) for f in ff.features},
              "n_matches": {f"{rig[p.i].name}-{rig[p.j].name}": len(p) for p in pairs},
              "n_tracks": len(F), "tracks_rejected": tracks.rejected}
+    if finest_octave:
+        stats["n_tracks_all_octaves"] = n_tracks_all
     return xn, stats

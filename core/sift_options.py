@@ -13,3 +13,10 @@ class SiftOptions:
     octave_layers: int = 3
     sigma: float = 1.6
     gamma: float = 0.5                 # 8-bit mapping: brightness**gamma stretches the dark canopy
+
+
+def finest_octave_size_px(options: SiftOptions) -> float:
+    """Largest keypoint size (OpenCV's `size`, pixels of the frame) of SIFT's finest octave, the
+    doubled image: sigma * 2**((layer + offset) / layers) for layer 1..layers and a sub-layer
+    offset of at most +-0.5, so below sigma * 2**(1 + 0.5 / layers); the next octave starts there."""
+    return options.sigma * 2.0 ** (1.0 + 0.5 / options.octave_layers)

@@ -203,6 +203,9 @@ def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small
     again = run(pose_frames=2)
     assert again["status"] == "computed" and again["computed_again_because"] == ["calibration_sha"]
     assert run(pose_frames=2)["status"] == "reused"
+    again = run(pose_frames=2, pose_finest_octave=True)
+    assert again["status"] == "computed" and again["computed_again_because"] == ["finest_octave"]
+    assert again["finest_octave"] and again["n_triplets_available"] < run(pose_frames=2)["n_triplets_available"]
 
 
 def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
@@ -272,6 +275,48 @@ def test_export_and_command_line(small_take, tmp_path, capsys):
             assert np.array_equal(ply["reproj_px"], cloud.reproj_px) and np.array_equal(ply["n_views"], cloud.n_views)
     assert main(["reconstruct", str(take_dir), "--frames", "5:2"]) == 2
     assert "selects no frame sets" in capsys.readouterr().err
+
+
+def test_finest_octave_size_limit_is_where_opencvs_next_octave_starts():
+    """The size limit that `frame_triplets(finest_octave=True)` applies separates OpenCV's
+    octave -1 (the doubled image) from the coarser octaves, keypoint by keypoint."""
+    from chutescope.core.features import to_8bit
+    from chutescope.core.sift_options import SiftOptions, finest_octave_size_px
+
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.random((240, 320)).astype(np.float32), (0, 0), 1.5)
+    for o in (SiftOptions(), SiftOptions(sigma=1.2, octave_layers=4)):
+        sift = cv2.SIFT_create(0, o.octave_layers, o.contrast_threshold, o.edge_threshold, o.sigma, True)
+        keypoints = sift.detect(to_8bit(texture * 4095, 4095, o.gamma), None)
+        octave = np.array([((k.octave & 255) ^ 128) - 128 for k in keypoints])   # signed low byte
+        size = np.array([k.size for k in keypoints])
+        assert (octave == -1).sum() > 100 and (octave >= 0).sum() > 20
+        np.testing.assert_array_equal(size < finest_octave_size_px(o), octave == -1)
+
+
+@pytest.mark.slow
+def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(tmp_path):
+    """Rendered footage without suspension lines, 1280x800, 24 frame sets, drift injected into the
+    calibration: with triplets from the finest octave only, the free fit of the weak combination
+    recovers the drift to 0.02 deg per axis (the issue's target)."""
+    import tomllib
+
+    from chutescope.core.reconstruct_job import ReconstructConfig, pose_dir, run_reconstruction
+
+    root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=24, drops_per_camera=0,
+                            suspension_lines=False).parent
+    config = ReconstructConfig(pose_frames=24, fit_weak=True, pose_finest_octave=True)
+    result = run_reconstruction(root, frames="0:24", workers=2, config=config)
+    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    assert result["pose_correction"]["status"] == "computed" and report["finest_octave"]
+    drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
+    err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
+                    for a in ("pitch", "yaw", "roll")])
+    weak = report["weakest_combination"]
+    print(f"\npose correction error per axis {np.round(err, 4)} deg; weak 1-sigma {weak['std_deg']:.4f} deg, "
+          f"{report['n_triplets_used']} triplets")
+    assert not weak["held_at_calibration"]
+    assert np.abs(err).max() < 0.02
 
 
 @pytest.mark.slow
