@@ -237,6 +237,7 @@ def cmd_reconstruct(args) -> int:
     config = ReconstructConfig(pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
                                pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
                                fit_weak=args.fit_weak_combination, pose_finest_octave=args.pose_finest_octave,
+                               pose_suppress_lines=args.pose_suppress_lines,
                                max_triplets=args.max_triplets, flat_field=args.flat_field,
                                masks=_pairs(args.mask, "--mask"), redo=args.redo)
     if args.depth_range:
@@ -249,8 +250,11 @@ def cmd_reconstruct(args) -> int:
                                     config=config, progress=progress)
     pose = result["pose_correction"]
     if pose.get("status") in ("computed", "reused"):
+        kept = [what for key, what in (("finest_octave", "finest-octave keypoints"),
+                                       ("suppress_lines", "thin lines painted over")) if pose.get(key)]
         print(f"pose correction ({pose['status']}): {pose['n_triplets_used']} triplets from {pose['n_frames']} frame "
-              f"sets, RMS {pose['rms_before_px']:.3f} -> {pose['rms_after_px']:.3f} px")
+              f"sets{' (' + ', '.join(kept) + ')' if kept else ''}, "
+              f"RMS {pose['rms_before_px']:.3f} -> {pose['rms_after_px']:.3f} px")
         for c in pose["corrections"][1:]:
             print(f"  {c['name']}: pitch {c['pitch_deg']:+.4f} yaw {c['yaw_deg']:+.4f} roll {c['roll_deg']:+.4f} deg")
         weak = pose.get("weakest_combination") or {}
@@ -783,6 +787,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="pose correction uses only triplets whose keypoints all come from SIFT's finest octave "
                           "(size below 3.6 px): coarser keypoints average over depth edges and bias the weak "
                           "combination; for --fit-weak-combination on footage without suspension lines in view")
+    rec.add_argument("--pose-suppress-lines", action="store_true",
+                     help="pose correction finds its features after painting over thin dark lines (suspension "
+                          "lines: they move against the fabric between cameras); with --pose-finest-octave")
     rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
     rec.set_defaults(func=cmd_reconstruct)
 

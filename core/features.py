@@ -55,12 +55,27 @@ def brightness(frame: np.ndarray, full_scale: float) -> np.ndarray:
     return img / float(full_scale)
 
 
+THIN_LINE_PX = 3   # square of the black-hat that finds thin lines: narrower than this they are found
+
+
+def suppress_thin_lines(img8: np.ndarray, contrast: float) -> np.ndarray:
+    """8-bit grey image with its thin dark lines painted over from their surroundings (Telea
+    inpainting): pixels where the grey black-hat of a THIN_LINE_PX square exceeds `contrast`
+    (fraction of 255). Suspension lines in front of the canopy shift with parallax against the
+    fabric between cameras, so a keypoint whose support they cross is not one surface point."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (THIN_LINE_PX, THIN_LINE_PX))
+    line = (cv2.morphologyEx(img8, cv2.MORPH_BLACKHAT, kernel) > contrast * 255.0).astype(np.uint8)
+    return cv2.inpaint(img8, line, 2, cv2.INPAINT_TELEA) if line.any() else img8
+
+
 def detect_sift(frame: np.ndarray, full_scale: float, camera: str, options: SiftOptions | None = None,
                 mask: np.ndarray | None = None) -> Features:
     """SIFT keypoints and RootSIFT descriptors of one frame; `mask` (uint8/bool, image size)
     limits the search to a region of interest (e.g. the canopy, not sky and vehicle)."""
     opt = options or SiftOptions()
     img8 = to_8bit(frame, full_scale, opt.gamma)
+    if opt.thin_line_contrast > 0:
+        img8 = suppress_thin_lines(img8, opt.thin_line_contrast)
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape != img8.shape:

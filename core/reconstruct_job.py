@@ -11,10 +11,11 @@ Stages (paper 001, Sec. IV.C):
    The corrected rig is written beside its report and used by every frame; a later run reuses
    it unless asked to redo it or unless what it was computed from changed (the calibration,
    the matching options, masks, flat field, pose_frames, pose_search_deg, fit_weak,
-   finest_octave, max_triplets, seed: the report's `inputs`; `computed_again_because` names
-   the change). `pose_finest_octave` keeps only triplets whose keypoints all come from SIFT's
-   finest octave: on rendered footage without thin occluders, the free fit of the weak
-   combination from them is unbiased where the coarser keypoints bias it (README, Accuracy).
+   finest_octave, suppress_lines, max_triplets, seed: the report's `inputs`;
+   `computed_again_because` names the change). `pose_finest_octave` keeps only triplets whose
+   keypoints all come from SIFT's finest octave, `pose_suppress_lines` finds them after painting
+   over thin dark lines: the coarser keypoints, and keypoints that suspension lines cross, bias
+   the free fit of the weak combination (README, "Reconstruction (measured)").
 2. Per frame set: features, pairwise matches with the tight gate, triplets, triangulation,
    cleaning (core.reconstruction). Each frame is a pure function of (take, frame set, options,
    rig file), so it runs in a process pool or on a Dask cluster; a finished frame is skipped by
@@ -43,6 +44,9 @@ POSE_DIR = "pose_correction"
 POSE_RIG = "rig_corrected.toml"
 POSE_REPORT = "report.json"
 RUN_LOG = "reconstruct_run.json"
+# black-hat contrast of the suspension lines painted over for pose correction (8-bit scale): on the
+# synthetic take it finds 96 % of the lines' pixels darker than 300 of 4095 DN, 3.5 % of the image
+POSE_THIN_LINE_CONTRAST = 0.055
 
 
 @dataclass
@@ -54,6 +58,7 @@ class ReconstructConfig:
     pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
     fit_weak: bool = False             # fit the least determined combination of angles instead of holding it
     pose_finest_octave: bool = False   # pose triplets only from keypoints of SIFT's finest octave
+    pose_suppress_lines: bool = False  # pose features on frames whose thin dark lines are painted over
     max_triplets: int = 100_000
     seed: int = 0
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
@@ -62,6 +67,13 @@ class ReconstructConfig:
 
     def options_dict(self) -> dict:
         return self.options.as_dict()
+
+    def pose_options_dict(self) -> dict:
+        """The options the pose correction's features are found with."""
+        d = self.options.as_dict()
+        if self.pose_suppress_lines and not d["sift"]["thin_line_contrast"]:
+            d["sift"]["thin_line_contrast"] = POSE_THIN_LINE_CONTRAST
+        return d
 
 
 def clouds_dir(take: Take) -> Path:
@@ -191,10 +203,11 @@ def _pose_inputs(take: Take, config: ReconstructConfig, flat_field: bool) -> dic
     differ is computed again."""
     digest = lambda data: hashlib.sha256(data).hexdigest()[:16]
     return {"calibration_sha": digest(Path(take.calibration).read_bytes()),
-            "options_sha": digest(json.dumps(config.options_dict(), sort_keys=True, default=str).encode()),
+            "options_sha": digest(json.dumps(config.pose_options_dict(), sort_keys=True, default=str).encode()),
             "masks": {n: str(p) for n, p in sorted(config.masks.items())},
             "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
             "fit_weak": bool(config.fit_weak), "finest_octave": bool(config.pose_finest_octave),
+            "suppress_lines": bool(config.pose_suppress_lines),
             "max_triplets": int(config.max_triplets), "seed": int(config.seed),
             "flat_field": bool(flat_field)}
 
@@ -232,7 +245,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
     gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
              for c in take.rig]
-    task = functools.partial(pose_task, str(take.root), config.options_dict(), gates, flat_field, config.masks,
+    task = functools.partial(pose_task, str(take.root), config.pose_options_dict(), gates, flat_field, config.masks,
                              config.pose_finest_octave)
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
@@ -250,7 +263,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
                   pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak,
-                  finest_octave=config.pose_finest_octave, flat_field=flat_field,
+                  finest_octave=config.pose_finest_octave, suppress_lines=config.pose_suppress_lines,
+                  thin_line_contrast=config.pose_options_dict()["sift"]["thin_line_contrast"], flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)
     if changed:
         report["computed_again_because"] = changed

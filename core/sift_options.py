@@ -13,6 +13,8 @@ class SiftOptions:
     octave_layers: int = 3
     sigma: float = 1.6
     gamma: float = 0.5                 # 8-bit mapping: brightness**gamma stretches the dark canopy
+    thin_line_contrast: float = 0.0    # > 0: dark lines under 3 px wide, this much (of the 8-bit scale) darker
+                                       # than their surroundings, are painted over before detection
 
 
 def finest_octave_size_px(options: SiftOptions) -> float:

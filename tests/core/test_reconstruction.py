@@ -206,6 +206,9 @@ def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small
     again = run(pose_frames=2, pose_finest_octave=True)
     assert again["status"] == "computed" and again["computed_again_because"] == ["finest_octave"]
     assert again["finest_octave"] and again["n_triplets_available"] < run(pose_frames=2)["n_triplets_available"]
+    again = run(pose_frames=2, pose_suppress_lines=True)
+    assert again["status"] == "computed" and again["computed_again_because"] == ["options_sha", "suppress_lines"]
+    assert again["suppress_lines"] and again["thin_line_contrast"] > 0
 
 
 def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
@@ -294,6 +297,25 @@ def test_finest_octave_size_limit_is_where_opencvs_next_octave_starts():
         np.testing.assert_array_equal(size < finest_octave_size_px(o), octave == -1)
 
 
+def test_thin_dark_lines_are_painted_over_and_the_rest_is_left_alone():
+    from chutescope.core.features import suppress_thin_lines
+
+    rng = np.random.default_rng(5)
+    fabric = cv2.GaussianBlur(rng.random((200, 200)).astype(np.float32), (0, 0), 3.0)
+    fabric = (80 + 60 * (fabric - fabric.min()) / np.ptp(fabric)).astype(np.uint8)
+    lined = fabric.copy()
+    cv2.line(lined, (10, 20), (190, 170), 20, 1, cv2.LINE_AA)   # a suspension line, 1 px, anti-aliased
+    cleaned = suppress_thin_lines(lined, 0.055)
+    on_line = np.abs(lined.astype(int) - fabric) > 20
+    assert on_line.sum() > 150
+    # the line's pixels come back to the fabric within a few levels (they were 40-100 darker)
+    assert np.median(np.abs(cleaned[on_line].astype(int) - fabric[on_line])) <= 4
+    # away from the line, nothing changes: the texture is too soft to be taken for a line
+    far = cv2.dilate(on_line.astype(np.uint8), np.ones((7, 7), np.uint8)) == 0
+    np.testing.assert_array_equal(cleaned[far], fabric[far])
+    np.testing.assert_array_equal(suppress_thin_lines(fabric, 0.055), fabric)
+
+
 @pytest.mark.slow
 def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(tmp_path):
     """Rendered footage without suspension lines, 1280x800, 24 frame sets, drift injected into the
@@ -348,3 +370,17 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     assert np.abs(err - (err @ d) * d).max() < 0.01          # the five determined combinations
     assert abs(err @ d + truth_along) < 0.005                 # held: the drift along it stays
     assert 0.3 < weak["depth_scale_sd_percent"] < 5.0
+
+    # fitted from finest-octave keypoints found after painting over the suspension lines, the weak
+    # combination is recovered too: the issue's 0.02 deg per axis
+    config = ReconstructConfig(fit_weak=True, pose_finest_octave=True, pose_suppress_lines=True)
+    result = run_reconstruction(root, workers=2, config=config)
+    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    assert result["pose_correction"]["computed_again_because"] == ["finest_octave", "fit_weak", "options_sha",
+                                                                   "suppress_lines"]
+    err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
+                    for a in ("pitch", "yaw", "roll")])
+    print(f"with --fit-weak-combination --pose-finest-octave --pose-suppress-lines: error per axis "
+          f"{np.round(err, 4)} deg, weak 1-sigma {report['weakest_combination']['std_deg']:.4f} deg")
+    assert not report["weakest_combination"]["held_at_calibration"]
+    assert np.abs(err).max() < 0.02
