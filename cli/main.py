@@ -786,7 +786,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--pose-finest-octave", action="store_true",
                      help="pose correction uses only triplets whose keypoints all come from SIFT's finest octave "
                           "(size below 3.6 px): coarser keypoints average over depth edges and bias the weak "
-                          "combination; for --fit-weak-combination on footage without suspension lines in view")
+                          "combination; with --fit-weak-combination (and --pose-suppress-lines where suspension "
+                          "lines are in view)")
     rec.add_argument("--pose-suppress-lines", action="store_true",
                      help="pose correction finds its features after painting over thin dark lines (suspension "
                           "lines: they move against the fabric between cameras); with --pose-finest-octave")

@@ -47,6 +47,8 @@ RUN_LOG = "reconstruct_run.json"
 # black-hat contrast of the suspension lines painted over for pose correction (8-bit scale): on the
 # synthetic take it finds 96 % of the lines' pixels darker than 300 of 4095 DN, 3.5 % of the image
 POSE_THIN_LINE_CONTRAST = 0.055
+# pose-correction inputs added after reports were first stored, with the value they had before
+INPUTS_ADDED_OFF = {"finest_octave": False, "suppress_lines": False}
 
 
 @dataclass
@@ -71,7 +73,7 @@ class ReconstructConfig:
     def pose_options_dict(self) -> dict:
         """The options the pose correction's features are found with."""
         d = self.options.as_dict()
-        if self.pose_suppress_lines and not d["sift"]["thin_line_contrast"]:
+        if self.pose_suppress_lines and not d["sift"].get("thin_line_contrast"):
             d["sift"]["thin_line_contrast"] = POSE_THIN_LINE_CONTRAST
         return d
 
@@ -232,6 +234,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
             report = {}
         # a report from before the inputs were stored says nothing of them: computed again
         earlier = report.get("inputs") if isinstance(report.get("inputs"), dict) else {}
+        if earlier:
+            earlier = {**INPUTS_ADDED_OFF, **earlier}
         changed = sorted(k for k in inputs if earlier.get(k) != inputs[k])
         if not changed:
             return str(rig_path), dict(report, status="reused")
@@ -250,6 +254,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
     xs, owners = [], []
+    triplets_all_octaves = sum(int(res["stats"].get("n_tracks_all_octaves", len(res["xn"])))
+                               for res in summary.results.values())
     for k, res in sorted(summary.results.items()):
         xs.append(res["xn"])
         owners.append(np.full(len(res["xn"]), k))
@@ -264,7 +270,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
                   pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak,
                   finest_octave=config.pose_finest_octave, suppress_lines=config.pose_suppress_lines,
-                  thin_line_contrast=config.pose_options_dict()["sift"]["thin_line_contrast"], flat_field=flat_field,
+                  thin_line_contrast=config.pose_options_dict()["sift"].get("thin_line_contrast", 0.0),
+                  triplets_all_octaves=triplets_all_octaves, flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)
     if changed:
         report["computed_again_because"] = changed

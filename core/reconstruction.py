@@ -36,7 +36,12 @@ class ReconstructOptions:
     clean: CleanOptions = field(default_factory=CleanOptions)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if not d["sift"]["thin_line_contrast"]:
+            # off: left out, so that clouds and pose corrections stored before the field existed
+            # keep matching their stamps
+            del d["sift"]["thin_line_contrast"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "ReconstructOptions":
@@ -195,6 +200,16 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     return FrameClouds(frame=-1, clouds={"pairwise": pw, "triplet": tr}, meta=meta)
 
 
+def finest_octave_tracks(tracks: np.ndarray, features: list[Features], limit_px: float) -> np.ndarray:
+    """Mask of the tracks (n, V) of feature indices (-1 = not seen) whose keypoints in every view
+    that sees them are smaller than limit_px."""
+    fine = np.ones(len(tracks), bool)
+    for v, f in enumerate(features):
+        seen = tracks[:, v] >= 0
+        fine[seen] &= f.size[tracks[seen, v]] < limit_px
+    return fine
+
+
 def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
                    options: ReconstructOptions, gate_px: float, masks=None,
                    finest_octave: bool = False) -> tuple[np.ndarray, dict]:
@@ -209,12 +224,7 @@ def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float],
     F = tracks.features
     n_tracks_all = len(F)
     if finest_octave:
-        limit = finest_octave_size_px(options.sift)
-        fine = np.ones(len(F), bool)
-        for v in range(len(rig)):
-            s = F[:, v] >= 0
-            fine[s] &= ff.features[v].size[F[s, v]] < limit
-        F = F[fine]
+        F = F[finest_octave_tracks(F, ff.features, finest_octave_size_px(options.sift))]
     xn = np.full((len(F), len(rig), 2), np.nan)
     for v in range(len(rig)):
         s = F[:, v] >= 0
