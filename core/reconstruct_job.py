@@ -199,13 +199,13 @@ def _stamp(options: dict, rig_file: str | None, flat_field: bool, masks: dict) -
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _pose_inputs(take: Take, config: ReconstructConfig, flat_field: bool) -> dict:
+def _pose_inputs(take: Take, config: ReconstructConfig, options: dict, flat_field: bool) -> dict:
     """What the pose correction is a function of, besides the frame range (the correction is
     one per take: a later run over other frames reuses it). A stored report whose inputs
-    differ is computed again."""
+    differ is computed again. `options`: config.pose_options_dict(), those its features use."""
     digest = lambda data: hashlib.sha256(data).hexdigest()[:16]
     return {"calibration_sha": digest(Path(take.calibration).read_bytes()),
-            "options_sha": digest(json.dumps(config.pose_options_dict(), sort_keys=True, default=str).encode()),
+            "options_sha": digest(json.dumps(options, sort_keys=True, default=str).encode()),
             "masks": {n: str(p) for n, p in sorted(config.masks.items())},
             "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
             "fit_weak": bool(config.fit_weak), "finest_octave": bool(config.pose_finest_octave),
@@ -225,7 +225,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     rig_path, report_path = out / POSE_RIG, out / POSE_REPORT
     if not config.pose_correction:
         return None, {"status": "off"}
-    inputs = _pose_inputs(take, config, flat_field)
+    options = config.pose_options_dict()
+    inputs = _pose_inputs(take, config, options, flat_field)
     changed = []
     if rig_path.is_file() and report_path.is_file() and not config.redo_pose:
         try:
@@ -249,7 +250,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
     gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
              for c in take.rig]
-    task = functools.partial(pose_task, str(take.root), config.pose_options_dict(), gates, flat_field, config.masks,
+    task = functools.partial(pose_task, str(take.root), options, gates, flat_field, config.masks,
                              config.pose_finest_octave)
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
@@ -270,7 +271,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
                   pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak,
                   finest_octave=config.pose_finest_octave, suppress_lines=config.pose_suppress_lines,
-                  thin_line_contrast=config.pose_options_dict()["sift"].get("thin_line_contrast", 0.0),
+                  thin_line_contrast=options["sift"].get("thin_line_contrast", 0.0),
                   triplets_all_octaves=triplets_all_octaves, flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)
     if changed:
