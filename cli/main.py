@@ -250,8 +250,8 @@ def cmd_reconstruct(args) -> int:
                                     config=config, progress=progress)
     pose = result["pose_correction"]
     if pose.get("status") in ("computed", "reused"):
-        kept = [what for key, what in (("finest_octave", "finest-octave keypoints"),
-                                       ("suppress_lines", "thin lines painted over")) if pose.get(key)]
+        finest = pose.get("triplets_from", "finest octave" if pose.get("finest_octave") else "") == "finest octave"
+        kept = ["finest-octave keypoints"] * finest + ["thin lines painted over"] * bool(pose.get("suppress_lines"))
         print(f"pose correction ({pose['status']}): {pose['n_triplets_used']} triplets from {pose['n_frames']} frame "
               f"sets{' (' + ', '.join(kept) + ')' if kept else ''}, "
               f"RMS {pose['rms_before_px']:.3f} -> {pose['rms_after_px']:.3f} px")
@@ -261,7 +261,7 @@ def cmd_reconstruct(args) -> int:
         if "depth_scale_sd_percent" in weak:
             print(f"  least determined combination: 1-sigma {weak['std_deg']:.4f} deg, depth scale "
                   f"±{weak['depth_scale_sd_percent']:.2f} % (1-sigma)"
-                  f"{', held at the calibration' if weak.get('held_at_calibration') else ''}")
+                  f"{', held at the calibration' if weak.get('held_at_calibration') else ', fitted'}")
         for note in pose.get("notes", []):
             print(f"  note: {note}")
         if pose.get("computed_again_because") and pose["status"] == "computed":
@@ -779,18 +779,24 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--pose-search-deg", type=float, default=1.0,
                      help="pose drift the pose-correction matching allows, degrees (default 1)")
     rec.add_argument("--max-triplets", type=int, default=100_000, help="triplets sampled for pose correction")
-    rec.add_argument("--fit-weak-combination", action="store_true",
-                     help="fit the least determined combination of the pose angles (it moves every depth by the "
-                          "same fraction) like the others; by default it is held at the calibration's value when "
-                          "it is 5x less determined than the next")
-    rec.add_argument("--pose-finest-octave", action="store_true",
+    weak = rec.add_mutually_exclusive_group()
+    weak.add_argument("--fit-weak-combination", dest="fit_weak_combination", action="store_const", const=True,
+                      default=None,
+                      help="fit the least determined combination of the pose angles (it moves every depth by the "
+                           "same fraction) like the others; by default it is fitted when its 1-sigma is below "
+                           "0.05 deg and the triplets come from the finest octave, and held at the calibration's "
+                           "value otherwise")
+    weak.add_argument("--hold-weak-combination", dest="fit_weak_combination", action="store_const", const=False,
+                      help="hold the least determined combination at the calibration's value whenever it is 5x less "
+                           "determined than the next (the rule before 2026-12-13)")
+    rec.add_argument("--pose-finest-octave", action=argparse.BooleanOptionalAction, default=True,
                      help="pose correction uses only triplets whose keypoints all come from SIFT's finest octave "
                           "(size below 3.6 px): coarser keypoints average over depth edges and bias the weak "
-                          "combination; with --fit-weak-combination (and --pose-suppress-lines where suspension "
-                          "lines are in view)")
-    rec.add_argument("--pose-suppress-lines", action="store_true",
+                          "combination (default: on)")
+    rec.add_argument("--pose-suppress-lines", action=argparse.BooleanOptionalAction, default=True,
                      help="pose correction finds its features after painting over thin dark lines (suspension "
-                          "lines: they move against the fabric between cameras); with --pose-finest-octave")
+                          "lines: they move against the fabric between cameras); off for footage without lines "
+                          "in view, where it costs precision (default: on)")
     rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
     rec.set_defaults(func=cmd_reconstruct)
 

@@ -14,10 +14,14 @@ One combination of the angles is weakly determined: rotating cameras 2..N about 
 to their baselines mimics a change of the scene's inverse depth, so it moves every depth by
 nearly the same fraction (on the synthetic take's rig, 0.5 m baselines at 45-51 m, 0.014 deg of
 it is 1.6 % of depth). Only second-order terms across the field of view determine it, and
-systematic feature errors far below the matching noise bias it: on rendered footage without
-suspension lines the free fit sits 0.055 deg from the true rig at 14 sigma. So by default
-(`hold_weak_ratio`) it is held at the calibration's value when its 1-sigma exceeds 5x the next
-combination's, and the report gives the value the free fit would have given and the depth-scale
+systematic feature errors far below the matching noise bias it: on rendered footage the free
+fit from keypoints of every SIFT octave sits 0.05-0.08 deg from the true rig at 10-14 sigma
+(coarse keypoints average over the canopy's depth edges; suspension lines cross others), from
+finest-octave keypoints of frames whose thin lines are painted over it is unbiased within its
+1-sigma (reconstruct_job chooses those triplets). So `hold_weak_ratio` holds it at the
+calibration's value when its 1-sigma exceeds 5x the next combination's, unless that 1-sigma is
+below `fit_weak_max_std_deg` (the job's default with those triplets: FIT_WEAK_MAX_STD_DEG), and
+the report gives the value the free fit would have given and the depth-scale
 uncertainty its 1-sigma implies; `hold_weak_ratio=None` fits it like the others.
 
 Convention of the reported angles: R_corrected = Rx(pitch) Ry(yaw) Rz(roll) R_calibration.
@@ -37,6 +41,10 @@ from .triangulation import refine, triangulate_linear
 
 
 HOLD_WEAK_RATIO = 5.0   # the weak combination is held when its 1-sigma is this many times the next one's
+# ... unless its 1-sigma is below this (with fit_weak_max_std_deg): held, it keeps whatever part of
+# the in-flight drift lies along it (a few tenths of a degree of drift per axis, paper 001, gives
+# ~0.1 deg), fitted it is off by about its 1-sigma
+FIT_WEAK_MAX_STD_DEG = 0.05
 
 
 @dataclass
@@ -151,9 +159,12 @@ def _per_point_rms(r, seen):
 
 def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None, max_triplets: int = 100_000,
                   seed: int = 0, f_scale_px: float = 0.5, trim_sigma: float = 4.0,
-                  hold_weak_ratio: float | None = HOLD_WEAK_RATIO) -> PoseCorrection:
+                  hold_weak_ratio: float | None = HOLD_WEAK_RATIO,
+                  fit_weak_max_std_deg: float | None = None) -> PoseCorrection:
     """xn: (n, V, 2) undistorted normalized coordinates of n triplets (NaN = not seen), from
-    any number of frames. Returns the corrected rig and the figures."""
+    any number of frames. Returns the corrected rig and the figures. The weak combination is
+    held at the calibration when its 1-sigma exceeds `hold_weak_ratio` times the next one's and
+    (if given) `fit_weak_max_std_deg`; otherwise fitted like the others."""
     xn = np.asarray(xn, dtype=float)
     if len(rig) < 3:
         raise InputError("pose correction needs three or more cameras (triplets)", fix="use the calibrated rig as is")
@@ -204,14 +215,18 @@ def correct_poses(xn: np.ndarray, rig: Rig, *, frames: np.ndarray | None = None,
         weakest["free_estimate_deg"] = float(np.degrees(d @ p))
         weakest["held_at_calibration"] = False
         ratio = weakest["std_deg"] / max(weakest["next_std_deg"], 1e-12)
-        if hold_weak_ratio and ratio > hold_weak_ratio:
+        weakest["std_ratio_to_next"] = ratio
+        precise = fit_weak_max_std_deg is not None and weakest["std_deg"] <= fit_weak_max_std_deg
+        if hold_weak_ratio and ratio > hold_weak_ratio and precise:
+            notes.append(f"the least determined combination of angles is fitted: its 1-sigma "
+                         f"({weakest['std_deg']:.4f} deg, {ratio:.0f}x the next) is below {fit_weak_max_std_deg} deg")
+        elif hold_weak_ratio and ratio > hold_weak_ratio:
             # the combination is a near-ambiguity of the data (see _uncertainty): keep the
             # calibration's value of it and correct only the well-determined rest
             basis = np.linalg.svd(np.eye(n_params) - np.outer(d, d))[0][:, : n_params - 1]
             p, keep, result = solve(basis)
             std_deg, w2 = _uncertainty(result, rig, result.fun.size, n_params, basis)
             weakest["held_at_calibration"] = True
-            weakest["std_ratio_to_next"] = ratio
             notes.append(f"the least determined combination of angles (1-sigma {weakest['std_deg']:.4f} deg, "
                          f"{ratio:.0f}x the next) is held at the calibration's value; the free fit would have "
                          f"moved it by {weakest['free_estimate_deg']:+.4f} deg")

@@ -12,10 +12,13 @@ Stages (paper 001, Sec. IV.C):
    it unless asked to redo it or unless what it was computed from changed (the calibration,
    the matching options, masks, flat field, pose_frames, pose_search_deg, fit_weak,
    finest_octave, suppress_lines, max_triplets, seed: the report's `inputs`;
-   `computed_again_because` names the change). `pose_finest_octave` keeps only triplets whose
-   keypoints all come from SIFT's finest octave, `pose_suppress_lines` finds them after painting
-   over thin dark lines: the coarser keypoints, and keypoints that suspension lines cross, bias
-   the free fit of the weak combination (README, "Reconstruction (measured)").
+   `computed_again_because` names the change). By default only triplets whose keypoints all
+   come from SIFT's finest octave take part (`pose_finest_octave`), found after painting over
+   thin dark lines (`pose_suppress_lines`): the coarser keypoints, and keypoints that suspension
+   lines cross, bias the free fit of the weak combination (README, "Reconstruction (measured)").
+   From those triplets the weak combination is fitted when its 1-sigma is below
+   FIT_WEAK_MAX_STD_DEG and held at the calibration otherwise (`fit_weak` None); True fits it,
+   False holds it whenever it is 5x less determined than the next (the rule before).
 2. Per frame set: features, pairwise matches with the tight gate, triplets, triangulation,
    cleaning (core.reconstruction). Each frame is a pure function of (take, frame set, options,
    rig file), so it runs in a process pool or on a Dask cluster; a finished frame is skipped by
@@ -58,9 +61,10 @@ class ReconstructConfig:
     redo_pose: bool = False
     pose_frames: int = 40              # complete frame sets sampled for pose correction
     pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
-    fit_weak: bool = False             # fit the least determined combination of angles instead of holding it
-    pose_finest_octave: bool = False   # pose triplets only from keypoints of SIFT's finest octave
-    pose_suppress_lines: bool = False  # pose features on frames whose thin dark lines are painted over
+    fit_weak: bool | None = None       # the least determined combination of angles: True fitted, False
+                                       # held, None fitted when precise enough (see the module's notes)
+    pose_finest_octave: bool = True    # pose triplets only from keypoints of SIFT's finest octave
+    pose_suppress_lines: bool = True   # pose features on frames whose thin dark lines are painted over
     max_triplets: int = 100_000
     seed: int = 0
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
@@ -163,16 +167,15 @@ def _masks(config_masks: dict) -> dict | None:
 
 
 def pose_task(root: str, options: dict, gate_px_per_camera: list[float], flat_field: bool, masks: dict,
-              finest_octave: bool, k: int) -> dict:
+              k: int) -> dict:
     take = _take(root)
     images, full, missing = _read_set(take, k, flat_field)
     if missing:
         raise InputError(f"frame set is incomplete ({', '.join(f'{n}: {m}' for n, m in missing.items())})", frame=k)
     rig = take.rig
     gate = float(max(gate_px_per_camera))
-    xn, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks),
-                               finest_octave=finest_octave)
-    return {"frame": k, "xn": xn, "stats": stats}
+    xn, finest, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks))
+    return {"frame": k, "xn": xn, "finest": finest, "stats": stats}
 
 
 def frame_task(root: str, options: dict, rig_file: str | None, flat_field: bool, masks: dict, stamp: str,
@@ -208,7 +211,7 @@ def _pose_inputs(take: Take, config: ReconstructConfig, options: dict, flat_fiel
             "options_sha": digest(json.dumps(options, sort_keys=True, default=str).encode()),
             "masks": {n: str(p) for n, p in sorted(config.masks.items())},
             "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
-            "fit_weak": bool(config.fit_weak), "finest_octave": bool(config.pose_finest_octave),
+            "fit_weak": config.fit_weak, "finest_octave": bool(config.pose_finest_octave),
             "suppress_lines": bool(config.pose_suppress_lines),
             "max_triplets": int(config.max_triplets), "seed": int(config.seed),
             "flat_field": bool(flat_field)}
@@ -218,7 +221,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
                 progress) -> tuple[str | None, dict]:
     """Corrected rig file (or None) and the report."""
     from .frame_runner import run_frames
-    from .pose_correction import HOLD_WEAK_RATIO, correct_poses
+    from .pose_correction import FIT_WEAK_MAX_STD_DEG, HOLD_WEAK_RATIO, correct_poses
     from .rig_io import save_rig
 
     out = pose_dir(take)
@@ -250,30 +253,46 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
     gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
              for c in take.rig]
-    task = functools.partial(pose_task, str(take.root), options, gates, flat_field, config.masks,
-                             config.pose_finest_octave)
+    task = functools.partial(pose_task, str(take.root), options, gates, flat_field, config.masks)
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
-    xs, owners = [], []
-    triplets_all_octaves = sum(int(res["stats"].get("n_tracks_all_octaves", len(res["xn"])))
-                               for res in summary.results.values())
-    for k, res in sorted(summary.results.items()):
-        xs.append(res["xn"])
-        owners.append(np.full(len(res["xn"]), k))
     V = len(take.rig)
-    xn = np.concatenate(xs) if xs else np.zeros((0, V, 2))
+    done = [res for _, res in sorted(summary.results.items())]
+    xn = np.concatenate([res["xn"] for res in done]) if done else np.zeros((0, V, 2))
+    finest = np.concatenate([res["finest"] for res in done]) if done else np.zeros(0, bool)
+    owners = np.concatenate([np.full(len(res["xn"]), res["frame"]) for res in done]) if done else None
+    hold_ratio = None if config.fit_weak else HOLD_WEAK_RATIO
+    solve = lambda use, fit_below: correct_poses(xn[use], take.rig, frames=None if owners is None else owners[use],
+                                                 max_triplets=config.max_triplets, seed=config.seed,
+                                                 hold_weak_ratio=hold_ratio, fit_weak_max_std_deg=fit_below)
+    pc, notes, triplets_from = None, [], "all octaves"
+    if config.pose_finest_octave:
+        # the free fit of the weak combination is trusted only from finest-octave triplets (the
+        # module's notes); from every octave it is biased by 10 sigma or more
+        try:
+            pc = solve(finest, FIT_WEAK_MAX_STD_DEG if config.fit_weak is None else None)
+            triplets_from = "finest octave"
+        except InputError:
+            notes.append(f"the finest octave gave too few triplets ({int(finest.sum())}): every octave's are used")
+        if pc is not None and config.fit_weak is None and pc.weakest.get("held_at_calibration"):
+            # they do not pin the weak combination down: held, the rest is better determined by all
+            notes.append(f"the finest octave's {int(finest.sum())} triplets determine the least determined "
+                         f"combination only to {pc.weakest['std_deg']:.3f} deg (fitted below "
+                         f"{FIT_WEAK_MAX_STD_DEG} deg): it is held, and every octave's {len(xn)} triplets are used")
+            pc, triplets_from = None, "all octaves"
     try:
-        pc = correct_poses(xn, take.rig, frames=np.concatenate(owners) if owners else None,
-                           max_triplets=config.max_triplets, seed=config.seed,
-                           hold_weak_ratio=None if config.fit_weak else HOLD_WEAK_RATIO)
+        pc = pc or solve(np.ones(len(xn), bool), None)
     except InputError as e:
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],
                   pose_search_deg=config.pose_search_deg, fit_weak=config.fit_weak,
+                  weak_rule={True: "fit", False: "hold"}.get(config.fit_weak, "auto"),
+                  fit_weak_max_std_deg=FIT_WEAK_MAX_STD_DEG, triplets_from=triplets_from,
                   finest_octave=config.pose_finest_octave, suppress_lines=config.pose_suppress_lines,
                   thin_line_contrast=options["sift"].get("thin_line_contrast", 0.0),
-                  triplets_all_octaves=triplets_all_octaves, flat_field=flat_field,
+                  triplets_all_octaves=len(xn), triplets_finest_octave=int(finest.sum()), flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)
+    report["notes"] = notes + report["notes"]
     if changed:
         report["computed_again_because"] = changed
     out.mkdir(parents=True, exist_ok=True)

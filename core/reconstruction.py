@@ -211,27 +211,22 @@ def finest_octave_tracks(tracks: np.ndarray, features: list[Features], limit_px:
 
 
 def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
-                   options: ReconstructOptions, gate_px: float, masks=None,
-                   finest_octave: bool = False) -> tuple[np.ndarray, dict]:
+                   options: ReconstructOptions, gate_px: float, masks=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Undistorted normalized coordinates (n, V, 2) of the cycle-consistent tracks of one
     complete frame set, matched with a wide epipolar gate (the rig's poses are not trusted
-    yet): the input of pose correction. `finest_octave`: only tracks whose keypoints all come
+    yet): the input of pose correction; and the mask (n,) of the tracks whose keypoints all come
     from SIFT's finest octave (coarser ones average the image over regions that straddle depth
     edges, which biases the weakly determined combination of the angles)."""
     ff = frame_features(images, full_scales, rig, options.sift, masks)
     pairs = match_all_pairs(ff, rig, options.match, gate_px=gate_px)
     tracks = build_tracks(pairs, [len(f) for f in ff.features])
     F = tracks.features
-    n_tracks_all = len(F)
-    if finest_octave:
-        F = F[finest_octave_tracks(F, ff.features, finest_octave_size_px(options.sift))]
+    finest = finest_octave_tracks(F, ff.features, finest_octave_size_px(options.sift))
     xn = np.full((len(F), len(rig), 2), np.nan)
     for v in range(len(rig)):
         s = F[:, v] >= 0
         xn[s, v] = ff.normalized[v][F[s, v]]
     stats = {"n_features": {f.camera: len(f) for f in ff.features},
              "n_matches": {f"{rig[p.i].name}-{rig[p.j].name}": len(p) for p in pairs},
-             "n_tracks": len(F), "tracks_rejected": tracks.rejected}
-    if finest_octave:
-        stats["n_tracks_all_octaves"] = n_tracks_all
-    return xn, stats
+             "n_tracks": len(F), "n_tracks_finest_octave": int(finest.sum()), "tracks_rejected": tracks.rejected}
+    return xn, finest, stats

@@ -317,7 +317,7 @@ def _pose_correction(ctx: _Ctx, run: dict | None) -> dict | None:
              ("converged", fmt(rep.get("converged")))]
     weak = rep.get("weakest_combination") or {}
     if weak.get("std_deg") is not None:
-        held = " (held at the calibration)" if weak.get("held_at_calibration") else ""
+        held = " (held at the calibration)" if weak.get("held_at_calibration") else " (fitted)"
         scale = f", depth scale ± {fmt(weak['depth_scale_sd_percent'], 2)} %" if "depth_scale_sd_percent" in weak else ""
         facts.append(("least determined combination, 1σ", f"{fmt(weak['std_deg'], 4)} deg{scale}{held}"))
     facts.append(("convention", rep.get("convention", "—")))

@@ -86,6 +86,10 @@ def test_pose_correction_recovers_drift_and_reports_the_weak_combination():
     xn = np.stack([normalized(c, c.project(X) + rng.normal(0, noise, (len(X), 2))) for c in rig], axis=1)
     free = correct_poses(xn, believed, hold_weak_ratio=None)
     held = correct_poses(xn, believed)   # the default holds the weak combination
+    # ... unless asked to fit it when it is precise enough
+    auto = correct_poses(xn, believed, fit_weak_max_std_deg=10 * free.weakest["std_deg"])
+    assert not auto.weakest["held_at_calibration"] and auto.weakest["std_ratio_to_next"] > 5
+    assert correct_poses(xn, believed, fit_weak_max_std_deg=0.5 * free.weakest["std_deg"]).weakest["held_at_calibration"]
     err_free = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(free.rig)[1:], list(rig)[1:])]).ravel()
     err_held = np.array([pitch_yaw_roll_deg(a.R @ b.R.T) for a, b in zip(list(held.rig)[1:], list(rig)[1:])]).ravel()
     weak = np.array(list(held.weakest["direction"].values()))
@@ -202,30 +206,42 @@ def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small
     calibration.write_text(calibration.read_text() + "\n# re-saved by another tool\n")
     again = run(pose_frames=2)
     assert again["status"] == "computed" and again["computed_again_because"] == ["calibration_sha"]
-    assert run(pose_frames=2)["status"] == "reused"
-    again = run(pose_frames=2, pose_finest_octave=True)
+    default = run(pose_frames=2)
+    assert default["status"] == "reused"
+    assert default["finest_octave"] and default["suppress_lines"] and default["weak_rule"] == "auto"
+    # 640x400, two frame sets: the finest octave's triplets cannot pin the weak combination down,
+    # so it is held and every octave's triplets determine the rest
+    assert 0 < default["triplets_finest_octave"] < default["triplets_all_octaves"] == default["n_triplets_available"]
+    assert default["triplets_from"] == "all octaves" and any("every octave" in n for n in default["notes"])
+    assert default["weakest_combination"]["held_at_calibration"]
+    again = run(pose_frames=2, pose_finest_octave=False)
     assert again["status"] == "computed" and again["computed_again_because"] == ["finest_octave"]
-    assert again["finest_octave"] and again["n_triplets_available"] < run(pose_frames=2)["n_triplets_available"]
-    again = run(pose_frames=2, pose_suppress_lines=True)
+    assert not again["finest_octave"] and again["triplets_from"] == "all octaves"
+    again = run(pose_frames=2, pose_finest_octave=False, pose_suppress_lines=False)
     assert again["status"] == "computed" and again["computed_again_because"] == ["options_sha", "suppress_lines"]
-    assert again["suppress_lines"] and again["thin_line_contrast"] > 0
-    # a report stored before these inputs existed was computed with them off: it is reused
-    run(pose_frames=2)
+    assert not again["suppress_lines"] and again["thin_line_contrast"] == 0
+    old = dict(pose_frames=2, fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False)
+    again = run(**old)
+    assert again["computed_again_because"] == ["fit_weak"] and again["weak_rule"] == "hold"
+    # a report stored before these inputs existed was computed with them off: it is reused by a
+    # run with them off, computed again by one with the defaults
     report_file = take_dir / "analysis" / "pose_correction" / "report.json"
     stored = json.loads(report_file.read_text())
     for key in ("finest_octave", "suppress_lines"):
         del stored["inputs"][key]
     report_file.write_text(json.dumps(stored))
-    assert run(pose_frames=2)["status"] == "reused"
+    assert run(**old)["status"] == "reused"
+    assert run(pose_frames=2)["computed_again_because"] == ["finest_octave", "fit_weak", "options_sha",
+                                                            "suppress_lines"]
 
 
 def test_pose_options_paint_lines_over_for_the_pose_features_only():
     from chutescope.core.reconstruct_job import POSE_THIN_LINE_CONTRAST, ReconstructConfig
 
-    config = ReconstructConfig(pose_suppress_lines=True)
+    config = ReconstructConfig()   # on by default
     assert config.pose_options_dict()["sift"]["thin_line_contrast"] == POSE_THIN_LINE_CONTRAST
     assert "thin_line_contrast" not in config.options_dict()["sift"]   # the clouds' options and stamps
-    assert "thin_line_contrast" not in ReconstructConfig().pose_options_dict()["sift"]
+    assert "thin_line_contrast" not in ReconstructConfig(pose_suppress_lines=False).pose_options_dict()["sift"]
 
 
 def test_finest_octave_tracks_checks_every_view_that_sees_the_track():
@@ -337,7 +353,7 @@ def test_export_and_command_line(small_take, tmp_path, capsys):
 
 
 def test_finest_octave_size_limit_is_where_opencvs_next_octave_starts():
-    """The size limit that `frame_triplets(finest_octave=True)` applies separates OpenCV's
+    """The size limit of `frame_triplets`' finest-octave mask separates OpenCV's
     octave -1 (the doubled image) from the coarser octaves, keypoint by keypoint."""
     from chutescope.core.features import to_8bit
     from chutescope.core.sift_options import SiftOptions, finest_octave_size_px
@@ -376,14 +392,15 @@ def test_thin_dark_lines_are_painted_over_and_the_rest_is_left_alone():
 def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(tmp_path):
     """Rendered footage without suspension lines, 1280x800, 24 frame sets, drift injected into the
     calibration: with triplets from the finest octave only, the free fit of the weak combination
-    recovers the drift to 0.02 deg per axis (the issue's target)."""
+    recovers the drift to 0.02 deg per axis (the issue's target). The default rule fits it: its
+    1-sigma is below FIT_WEAK_MAX_STD_DEG. (No lines in view: painting them over is turned off.)"""
     import tomllib
 
     from chutescope.core.reconstruct_job import ReconstructConfig, pose_dir, run_reconstruction
 
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=24, drops_per_camera=0,
                             suspension_lines=False).parent
-    config = ReconstructConfig(pose_frames=24, fit_weak=True, pose_finest_octave=True)
+    config = ReconstructConfig(pose_frames=24, pose_suppress_lines=False)
     result = run_reconstruction(root, frames="0:24", workers=2, config=config)
     report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["finest_octave"]
@@ -393,15 +410,17 @@ def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(
     weak = report["weakest_combination"]
     print(f"\npose correction error per axis {np.round(err, 4)} deg; weak 1-sigma {weak['std_deg']:.4f} deg, "
           f"{report['n_triplets_used']} triplets")
-    assert not weak["held_at_calibration"]
+    assert not weak["held_at_calibration"] and report["weak_rule"] == "auto"
     assert np.abs(err).max() < 0.02
 
 
 @pytest.mark.slow
 def test_pose_correction_on_the_rendered_take(tmp_path):
-    """Rendered footage, 1280x800, 40 frame sets, flat-field corrected, drift injected into the
-    calibration: every combination of the angles but the weak one recovered; the weak one held at
-    the calibration, so the drift's part along it is what is left."""
+    """Rendered footage with suspension lines, 1280x800, 40 frame sets, flat-field corrected, drift
+    injected into the calibration. Held at the calibration (--hold-weak-combination, every keypoint,
+    lines not painted over: the rule before), every combination of the angles but the weak one is
+    recovered and the drift's part along the weak one is left; by default the weak one is fitted
+    from the finest-octave keypoints of frames with the lines painted over, unbiased."""
     import tomllib
 
     from chutescope.core.flat_field import compute_flat_fields
@@ -409,7 +428,8 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
 
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=40, drops_per_camera=0).parent
     compute_flat_fields(load_take(root))
-    result = run_reconstruction(root, workers=2, config=ReconstructConfig())
+    held_config = ReconstructConfig(fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False)
+    result = run_reconstruction(root, workers=2, config=held_config)
     report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["flat_field"]
     drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
@@ -427,12 +447,11 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     assert abs(err @ d + truth_along) < 0.005                 # held: the drift along it stays
     assert 0.3 < weak["depth_scale_sd_percent"] < 5.0
 
-    # fitted from finest-octave keypoints found after painting over the suspension lines, the weak
-    # combination comes out unbiased within its 1-sigma (0.017 deg here: the per-axis error is
-    # 0.021 deg on this take, 0.011 deg on the same take without the flat field); fitted from every
-    # keypoint it was 9 sigma off (the free estimate printed above)
-    config = ReconstructConfig(fit_weak=True, pose_finest_octave=True, pose_suppress_lines=True)
-    result = run_reconstruction(root, workers=2, config=config)
+    # the defaults: fitted from finest-octave keypoints found after painting over the suspension
+    # lines, the weak combination comes out unbiased within its 1-sigma (0.017 deg here: the
+    # per-axis error is 0.021 deg on this take, 0.011 deg on the same take without the flat field);
+    # fitted from every keypoint it was 9 sigma off (the free estimate printed above)
+    result = run_reconstruction(root, workers=2, config=ReconstructConfig())
     report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
     assert result["pose_correction"]["computed_again_because"] == ["finest_octave", "fit_weak", "options_sha",
                                                                    "suppress_lines"]
@@ -440,10 +459,11 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
                     for a in ("pitch", "yaw", "roll")])
     fitted = report["weakest_combination"]
     d = np.array(list(fitted["direction"].values()))
-    print(f"with --fit-weak-combination --pose-finest-octave --pose-suppress-lines: error per axis "
+    print(f"by default (finest octave, lines painted over, fitted): error per axis "
           f"{np.round(err, 4)} deg, along the weak combination {err @ d:+.4f}, its 1-sigma {fitted['std_deg']:.4f} deg, "
           f"{report['n_triplets_used']} of {report['triplets_all_octaves']} triplets")
-    assert not fitted["held_at_calibration"] and report["triplets_all_octaves"] > report["n_triplets_used"]
+    assert not fitted["held_at_calibration"] and report["weak_rule"] == "auto"
+    assert report["triplets_all_octaves"] > report["n_triplets_used"]
     assert abs(err @ d) < 3 * fitted["std_deg"]
     assert abs(weak["free_estimate_deg"] - truth_along) > abs(err @ d)   # the bias this removes
     assert np.abs(err - (err @ d) * d).max() < 0.01
