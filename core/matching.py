@@ -2,9 +2,11 @@
 
 For a feature of camera i, its match in camera j can only lie on the segment of the epipolar
 line between the projections of the feature's ray at the nearest and farthest depth the user
-allows. Candidates are the features of j within `gate_px` of that segment (a k-d tree query
-per piece of the segment), so matching costs grow with the number of features, not with its
-square, and repetitive fabric texture elsewhere in the image never competes. Among the
+allows. Candidates are the features of j within `gate_px` of that segment, so repetitive
+fabric texture elsewhere in the image never competes. They are found by a sweep over the
+pair's rectified rows (features of j sorted by rectified y, a row band per feature of i, then
+the exact distance test), or, where the baseline points near an optical axis and rectification
+fails, by k-d tree queries along the segment; both give the same pairs (tests). Among the
 candidates: Lowe's ratio test (in both directions), mutual best match, and a Sampson-distance
 gate on the undistorted image coordinates.
 """
@@ -99,9 +101,25 @@ def _segments(ci: Camera, cj: Camera, xn_i: np.ndarray, depth_range) -> tuple[np
     return a @ K.T + c, b @ K.T + c, valid & np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
 
 
+def _within_gate(pix_j: np.ndarray, a: np.ndarray, b: np.ndarray, ii: np.ndarray, jj: np.ndarray,
+                 gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """The candidate pairs (sorted, once each) whose feature of j lies within `gate` of i's segment."""
+    if len(ii) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    key = np.unique(ii.astype(np.int64) * len(pix_j) + jj)
+    ii, jj = key // len(pix_j), key % len(pix_j)
+    p = pix_j[jj] - a[ii]
+    s = b[ii] - a[ii]
+    u = np.clip(np.einsum("ij,ij->i", p, s) / np.maximum(np.einsum("ij,ij->i", s, s), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(p - u[:, None] * s, axis=1)
+    keep = dist <= gate
+    return ii[keep].astype(int), jj[keep].astype(int)
+
+
 def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, valid: np.ndarray,
                 gate: float, piece: float) -> tuple[np.ndarray, np.ndarray]:
-    """All (feature of i, feature of j) pairs with j's feature within `gate` of i's segment."""
+    """All (feature of i, feature of j) pairs with j's feature within `gate` of i's segment:
+    k-d tree queries along the segment (any rig geometry)."""
     idx = np.nonzero(valid)[0]
     seg = b[idx] - a[idx]
     length = np.linalg.norm(seg, axis=1)
@@ -117,31 +135,119 @@ def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, 
         return np.zeros(0, int), np.zeros(0, int)
     ii = np.repeat(owner, counts)
     jj = np.concatenate([np.asarray(h, dtype=int) for h in hits if len(h)])
-    key = np.unique(ii.astype(np.int64) * len(pix_j) + jj)
-    ii, jj = key // len(pix_j), key % len(pix_j)
-    # exact distance to the segment
-    p = pix_j[jj] - a[ii]
-    s = b[ii] - a[ii]
-    u = np.clip(np.einsum("ij,ij->i", p, s) / np.maximum(np.einsum("ij,ij->i", s, s), 1e-12), 0.0, 1.0)
-    dist = np.linalg.norm(p - u[:, None] * s, axis=1)
-    keep = dist <= gate
-    return ii[keep].astype(int), jj[keep].astype(int)
+    return _within_gate(pix_j, a, b, ii, jj, gate)
+
+
+# the baseline must be at least this far (degrees) from both optical axes for the rectified search:
+# nearer, the epipoles come into view and rectification stretches the image without bound
+RECTIFY_MIN_BASELINE_ANGLE_DEG = 45.0
+RECTIFY_CHUNK = 4_000_000   # candidate pairs expanded at once (memory)
+
+
+def rectifying_rotations(ci: Camera, cj: Camera) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rotations (M_i, M_j) of camera i's and j's frames into one frame whose x axis is the
+    baseline, so that corresponding rays have the same y/z there (epipolar lines are its rows);
+    None when the baseline is within RECTIFY_MIN_BASELINE_ANGLE_DEG of either optical axis."""
+    baseline = ci.R @ (cj.center - ci.center)          # in i's frame
+    norm = np.linalg.norm(baseline)
+    if not norm > 0:
+        return None
+    e1 = baseline / norm
+    j_to_i = ci.R @ cj.R.T
+    limit = np.cos(np.radians(RECTIFY_MIN_BASELINE_ANGLE_DEG))
+    if abs(e1[2]) > limit or abs(e1 @ j_to_i[:, 2]) > limit:
+        return None
+    e2 = np.cross(np.array([0.0, 0.0, 1.0]) + j_to_i[:, 2], e1)
+    e2 /= np.linalg.norm(e2)
+    M = np.stack([e1, e2, np.cross(e1, e2)])
+    return M, M @ j_to_i
+
+
+def _rectified(M: np.ndarray, xn: np.ndarray) -> np.ndarray:
+    """Normalized coordinates -> rectified ones (NaN where the ray leaves the rectified frame's front)."""
+    w = np.column_stack([xn, np.ones(len(xn))]) @ M.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = w[:, :2] / w[:, 2:3]
+    out[~(w[:, 2] > 0.1 * np.linalg.norm(w, axis=1))] = np.nan
+    return out
+
+
+def _rectified_gain(M: np.ndarray, cam: Camera, xn: np.ndarray) -> float:
+    """Largest factor by which the rectified coordinates of camera `cam` change per pixel of it
+    (largest singular value of the map's Jacobian) over the given points."""
+    w = np.column_stack([xn, np.ones(len(xn))]) @ M.T
+    d = np.empty((len(xn), 2, 2))
+    for a in range(2):
+        for k in range(2):
+            d[:, a, k] = (M[a, k] * w[:, 2] - w[:, a] * M[2, k]) / w[:, 2] ** 2
+    Kinv = np.linalg.inv(np.array([[cam.fx, cam.skew], [0.0, cam.fy]]))
+    return float(np.nanmax(np.linalg.norm(d @ Kinv, ord=2, axis=(1, 2)))) if len(xn) else 0.0
+
+
+def _candidates_rectified(ci: Camera, cj: Camera, rot: tuple[np.ndarray, np.ndarray], xn_i: np.ndarray,
+                          xn_j: np.ndarray, ok_j: np.ndarray, pix_j: np.ndarray, a: np.ndarray, b: np.ndarray,
+                          valid: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The same pairs as _candidates, found as the features of j in i's rectified row band (a
+    sorted sweep, no per-feature queries): every feature within `gate` pixels of the segment is
+    within gate x (the map's largest gain) of it in rectified coordinates, and the exact test
+    follows. None when some point leaves the rectified frame (then _candidates is used)."""
+    M_i, M_j = rot
+    ri = _rectified(M_i, np.where(valid[:, None], xn_i, 0.0))
+    rj = _rectified(M_j, np.where(ok_j[:, None], xn_j, 0.0))
+    ends = [_rectified(M_j, cj.pixels_to_normalized(np.where(valid[:, None], e, 0.0))) for e in (a, b)]
+    if np.isnan(ri[valid]).any() or np.isnan(rj[ok_j]).any() or any(np.isnan(e[valid]).any() for e in ends):
+        return None
+    idx_j = np.nonzero(ok_j)[0]
+    tol = 1.1 * gate * _rectified_gain(M_j, cj, xn_j[idx_j]) + 1e-12
+    order = idx_j[np.argsort(rj[idx_j, 1], kind="stable")]
+    y_sorted = rj[order, 1]
+    idx = np.nonzero(valid)[0]
+    lo = np.searchsorted(y_sorted, ri[idx, 1] - tol, side="left")
+    hi = np.searchsorted(y_sorted, ri[idx, 1] + tol, side="right")
+    x_lo = np.minimum(ends[0][idx, 0], ends[1][idx, 0]) - tol
+    x_hi = np.maximum(ends[0][idx, 0], ends[1][idx, 0]) + tol
+    counts = hi - lo
+    cum = np.cumsum(counts)
+    out_i, out_j = [], []
+    start = 0
+    while start < len(idx):        # owners in chunks of about RECTIFY_CHUNK candidate pairs
+        before = cum[start - 1] if start else 0
+        end = max(int(np.searchsorted(cum, before + RECTIFY_CHUNK, side="right")), start + 1)
+        c = counts[start:end]
+        owner = np.repeat(np.arange(start, end), c)
+        offset = np.arange(len(owner)) - np.repeat(np.cumsum(c) - c, c)
+        jj = order[lo[owner] + offset]
+        x = rj[jj, 0]
+        keep = (x >= x_lo[owner]) & (x <= x_hi[owner])
+        out_i.append(idx[owner[keep]])
+        out_j.append(jj[keep])
+        start = end
+    ii = np.concatenate(out_i) if out_i else np.zeros(0, int)
+    jj = np.concatenate(out_j) if out_j else np.zeros(0, int)
+    return _within_gate(pix_j, a, b, ii, jj, gate)
 
 
 def _best_two(owner: np.ndarray, dist: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per owner (0..n-1): index (into the pair list) of the best pair, best and second-best distance."""
-    order = np.lexsort((dist, owner))
-    o = owner[order]
-    first = np.ones(len(o), bool)
-    first[1:] = o[1:] != o[:-1]
+    """Per owner (0..n-1): index (into the pair list) of the best pair (of equal distances the
+    first), best and second-best distance. One stable sort by owner, then minima per group."""
     best = np.full(n, -1, dtype=int)
     d1 = np.full(n, np.inf)
     d2 = np.full(n, np.inf)
-    best[o[first]] = order[first]
-    d1[o[first]] = dist[order[first]]
-    second = np.zeros(len(o), bool)
-    second[1:] = ~first[1:] & first[:-1]
-    d2[o[second]] = dist[order[second]]
+    if len(owner) == 0:
+        return best, d1, d2
+    order = np.argsort(owner, kind="stable")
+    o, d = owner[order], dist[order]
+    first = np.r_[True, o[1:] != o[:-1]]
+    starts = np.flatnonzero(first)
+    group = np.cumsum(first) - 1
+    low = np.minimum.reduceat(d, starts)
+    at_low = np.flatnonzero(d == low[group])
+    best_pos = at_low[np.r_[True, group[at_low][1:] != group[at_low][:-1]]]
+    rest = d.copy()
+    rest[best_pos] = np.inf
+    best[o[starts]] = order[best_pos]
+    d1[o[starts]] = low
+    d2[o[starts]] = np.minimum.reduceat(rest, starts)
     return best, d1, d2
 
 
@@ -157,7 +263,9 @@ def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.
     pix_j = np.where(ok_j[:, None], cj.normalized_to_pixels(np.where(ok_j[:, None], xn_j, 0.0)), 1e12)
     a, b, valid = _segments(ci, cj, np.where(ok_i[:, None], xn_i, 0.0), options.depth_range_m)
     valid &= ok_i
-    ii, jj = _candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, options.piece_px)
+    rot = rectifying_rotations(ci, cj)
+    found = None if rot is None else _candidates_rectified(ci, cj, rot, xn_i, xn_j, ok_j, pix_j, a, b, valid, gate)
+    ii, jj = found if found is not None else _candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, options.piece_px)
     if len(ii) == 0:
         return empty
     di = feat_i.descriptors[ii]

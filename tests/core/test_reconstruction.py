@@ -69,6 +69,35 @@ def test_tracks_keep_only_closed_consistent_cycles():
     assert build_tracks(pairs4, [1, 1, 1, 1]).features.tolist() == [[0, 0, 0, -1]]
 
 
+def test_rectified_candidate_search_finds_exactly_the_k_d_tree_search_pairs():
+    from scipy.spatial import cKDTree
+
+    from chutescope.core import matching as m
+
+    rig, X = _canopy_points(3000, seed=7)
+    rng = np.random.default_rng(2)
+    ci, cj = rig[0], rig[1]
+    # features of i on the canopy; of j the same points' projections plus as many strays
+    xn_i = normalized(ci, ci.project(X))
+    stray = np.column_stack([rng.uniform(0, cj.width, 3000), rng.uniform(0, cj.height, 3000)])
+    xn_j = normalized(cj, np.vstack([cj.project(X) + rng.normal(0, 1.0, (3000, 2)), stray]))
+    ok_j = np.all(np.isfinite(xn_j), 1)
+    pix_j = np.where(ok_j[:, None], cj.normalized_to_pixels(np.where(ok_j[:, None], xn_j, 0.0)), 1e12)
+    a, b, valid = m._segments(ci, cj, xn_i, (5.0, 1000.0))
+    rot = m.rectifying_rotations(ci, cj)
+    assert rot is not None
+    # corresponding rays share their rectified row
+    ri, rj = m._rectified(rot[0], xn_i), m._rectified(rot[1], normalized(cj, cj.project(X)))
+    assert np.abs(ri[:, 1] - rj[:, 1]).max() < 1e-12
+    for gate in (2.0, 30.0):
+        kd = m._candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, 24.0)
+        rect = m._candidates_rectified(ci, cj, rot, xn_i, xn_j, ok_j, pix_j, a, b, valid, gate)
+        assert len(kd[0]) > 3000 and all(np.array_equal(p, q) for p, q in zip(kd, rect))
+    # a baseline along an optical axis (the epipole in view): no rectification, the k-d tree search
+    ahead = cj.copy(t=-cj.R @ (ci.center + 0.5 * ci.optical_axis))
+    assert m.rectifying_rotations(ci, ahead) is None
+
+
 def _drifted(rig, deg):
     cams = [rig[0]]
     for cam, (p, y, r) in zip(list(rig)[1:], deg):
