@@ -27,6 +27,7 @@ class MatchOptions:
     gate_px: float = 2.0                  # Sampson distance, pixels
     depth_range_m: tuple[float, float] = (5.0, 1000.0)  # along camera i's axis
     piece_px: float = 24.0                # epipolar segment pieces per k-d tree query
+    close_cycles: bool = True             # the clouds' tracks: close a cycle's missing side (core.cycle_closing)
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """Reconstruction of one synchronized frame set into the paper's two clouds (Sec. IV.C):
 features in every camera -> epipolar-guided pairwise matches for every camera pair ->
-cycle-consistent tracks -> triangulation -> cleaning, each rejection counted by reason.
+cycles' missing sides closed (core.cycle_closing) -> cycle-consistent tracks -> triangulation
+-> cleaning, each rejection counted by reason.
 
     pairwise: every pairwise match, triangulated from its two views (coverage)
     triplet:  every cycle-consistent track of three or more views (accuracy)
@@ -15,6 +16,7 @@ import numpy as np
 
 from .camera import Rig
 from .cloud_store import Cloud, FrameClouds
+from .cycle_closing import closing_matches
 from .features import Features, SiftOptions, detect_sift
 from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
@@ -37,10 +39,12 @@ class ReconstructOptions:
 
     def as_dict(self) -> dict:
         d = asdict(self)
+        # off: left out, so that clouds and pose corrections stored before the fields existed
+        # keep matching their stamps
         if not d["sift"]["thin_line_contrast"]:
-            # off: left out, so that clouds and pose corrections stored before the field existed
-            # keep matching their stamps
             del d["sift"]["thin_line_contrast"]
+        if not d["match"]["close_cycles"]:
+            del d["match"]["close_cycles"]
         return d
 
     @classmethod
@@ -129,7 +133,9 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     pairs = match_all_pairs(ff, sub, opt.match)
     timing["matching_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tracks = build_tracks(pairs, [len(f) for f in ff.features]) if len(sub) >= 3 else None
+    closing = closing_matches(pairs, ff.features, ff.normalized, list(sub), opt.match) \
+        if len(sub) >= 3 and opt.match.close_cycles else []
+    tracks = build_tracks(pairs + closing, [len(f) for f in ff.features]) if len(sub) >= 3 else None
     timing["triplets_s"] = time.perf_counter() - t0
     V = len(sub)
     n_cam = len(rig)
@@ -190,6 +196,7 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
         "n_matches": n_matches,
         "n_tracks": 0 if tracks is None else len(tracks),
         "tracks_rejected": {} if tracks is None else tracks.rejected,
+        "closing_matches": int(sum(len(c) for c in closing)),
         "pairwise_matches_in_tracks": in_tracks,
         "share_of_pairwise_in_triplets": in_tracks / max(1, sum(n_matches.values())),
         "pairwise": pw_stats,

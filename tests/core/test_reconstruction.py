@@ -98,6 +98,35 @@ def test_rectified_candidate_search_finds_exactly_the_k_d_tree_search_pairs():
     assert m.rectifying_rotations(ci, ahead) is None
 
 
+def test_closing_matches_close_only_geometrically_consistent_similar_cycles():
+    from types import SimpleNamespace
+
+    from chutescope.core.cycle_closing import closing_matches
+    from chutescope.core.matching import MatchOptions
+
+    rig, X = _canopy_points(6, seed=5)
+    cams = list(rig)
+    uv = [c.project(X) for c in cams]
+    uv[2][3] = uv[2][0] + [9.0, 7.0]             # point 3's feature of camera 3 is off its epipolar lines
+    rng = np.random.default_rng(1)
+    desc = rng.random((6, 128))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    descs = [desc.copy(), desc.copy(), desc.copy()]
+    descs[2][4] = np.eye(128)[7]                  # point 4's feature of camera 3 does not look alike
+    feats = [SimpleNamespace(descriptors=d, xy=u) for d, u in zip(descs, uv)]
+    norms = [normalized(c, u) for c, u in zip(cams, uv)]
+    everything = [0, 1, 2, 3, 4, 5]
+    pairs = [_pm(0, 1, everything, everything), _pm(1, 2, everything, everything),
+             _pm(0, 2, [5], [2])]                 # point 5 of camera 1 is matched to another feature of camera 3
+    closing = closing_matches(pairs, feats, norms, cams, MatchOptions())
+    by_pair = {(c.i, c.j): c for c in closing}
+    assert by_pair[(0, 1)].idx_i.tolist() == [] and by_pair[(1, 2)].idx_i.tolist() == []
+    # 0, 1 closed; 2 already taken on camera 3's side, 3 off the epipolar geometry, 4 unlike, 5 taken
+    assert by_pair[(0, 2)].idx_i.tolist() == [0, 1] and by_pair[(0, 2)].idx_j.tolist() == [0, 1]
+    tracks = build_tracks(pairs + closing, [6, 6, 6])
+    assert sorted(tracks.features.tolist()) == [[0, 0, 0], [1, 1, 1]]
+
+
 def _drifted(rig, deg):
     cams = [rig[0]]
     for cam, (p, y, r) in zip(list(rig)[1:], deg):
