@@ -23,6 +23,7 @@ from .camera import Camera
 @dataclass
 class MatchOptions:
     ratio: float = 0.85                   # Lowe ratio on RootSIFT distances, among epipolar candidates
+    track_ratio: float = 0.95             # the same for the sides of tracks: their cycle check rejects false matches
     max_descriptor_distance: float = 0.75  # a lone candidate must at least be this similar
     gate_px: float = 2.0                  # Sampson distance, pixels
     depth_range_m: tuple[float, float] = (5.0, 1000.0)  # along camera i's axis
@@ -38,9 +39,16 @@ class PairMatches:
     idx_j: np.ndarray
     distance: np.ndarray    # descriptor distance
     sampson_px: np.ndarray
+    ratio: np.ndarray | None = None   # best / second-best distance, the larger of both directions (0: alone)
 
     def __len__(self) -> int:
         return len(self.idx_i)
+
+    def passing(self, ratio: float) -> "PairMatches":
+        """The matches whose ratio is below `ratio`."""
+        keep = self.ratio < ratio
+        return PairMatches(self.i, self.j, self.idx_i[keep], self.idx_j[keep], self.distance[keep],
+                           self.sampson_px[keep], self.ratio[keep])
 
 
 def normalized(cam: Camera, xy: np.ndarray) -> np.ndarray:
@@ -253,10 +261,12 @@ def _best_two(owner: np.ndarray, dist: np.ndarray, n: int) -> tuple[np.ndarray, 
 
 
 def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.ndarray, xn_j: np.ndarray,
-               options: MatchOptions, gate_px: float | None = None) -> PairMatches:
-    """Matches between two cameras' features (xn_*: their undistorted normalized coordinates)."""
+               options: MatchOptions, gate_px: float | None = None, ratio: float | None = None) -> PairMatches:
+    """Matches between two cameras' features (xn_*: their undistorted normalized coordinates);
+    `ratio`: the ratio test's limit instead of options.ratio."""
     gate = options.gate_px if gate_px is None else gate_px
-    empty = PairMatches(i, j, np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    limit = options.ratio if ratio is None else ratio
+    empty = PairMatches(i, j, np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0))
     ok_i = np.all(np.isfinite(xn_i), 1)
     ok_j = np.all(np.isfinite(xn_j), 1)
     if ok_i.sum() == 0 or ok_j.sum() == 0:
@@ -280,13 +290,12 @@ def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.
     a_idx, b_idx = ii[pairs], jj[pairs]
     d = dist[pairs]
 
-    def passes(d1, d2):
-        lone = ~np.isfinite(d2)
-        return np.where(lone, d1 <= options.max_descriptor_distance,
-                        (d1 < options.ratio * d2) & (d1 <= options.max_descriptor_distance))
-
-    keep = passes(d1_i[a_idx], d2_i[a_idx]) & passes(d1_j[b_idx], d2_j[b_idx])
-    a_idx, b_idx, d = a_idx[keep], b_idx[keep], d[keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # a lone candidate (no second one) has ratio 0; it must still be similar enough
+        r = np.maximum(np.where(np.isfinite(d2_i[a_idx]), d1_i[a_idx] / d2_i[a_idx], 0.0),
+                       np.where(np.isfinite(d2_j[b_idx]), d1_j[b_idx] / d2_j[b_idx], 0.0))
+    keep = (r < limit) & (d <= options.max_descriptor_distance)
+    a_idx, b_idx, d, r = a_idx[keep], b_idx[keep], d[keep], r[keep]
     s = sampson_px(ci, cj, xn_i[a_idx], xn_j[b_idx])
     keep = s <= gate
-    return PairMatches(i, j, a_idx[keep], b_idx[keep], d[keep], s[keep])
+    return PairMatches(i, j, a_idx[keep], b_idx[keep], d[keep], s[keep], r[keep])

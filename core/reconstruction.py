@@ -45,6 +45,8 @@ class ReconstructOptions:
             del d["sift"]["thin_line_contrast"]
         if not d["match"]["close_cycles"]:
             del d["match"]["close_cycles"]
+        if d["match"]["track_ratio"] <= d["match"]["ratio"]:
+            del d["match"]["track_ratio"]
         return d
 
     @classmethod
@@ -77,10 +79,10 @@ def frame_features(images: dict[str, np.ndarray], full_scales: dict[str, float],
 
 
 def match_all_pairs(ff: FrameFeatures, rig: Rig, options: MatchOptions, gate_px: float | None = None,
-                    views: list[int] | None = None) -> list[PairMatches]:
+                    views: list[int] | None = None, ratio: float | None = None) -> list[PairMatches]:
     views = list(range(len(rig))) if views is None else views
     return [match_pair(rig[i], rig[j], i, j, ff.features[i], ff.features[j], ff.normalized[i], ff.normalized[j],
-                       options, gate_px) for i, j in combinations(views, 2)]
+                       options, gate_px, ratio) for i, j in combinations(views, 2)]
 
 
 def _cloud(X: np.ndarray, uv: np.ndarray, inten: np.ndarray, cams, camera_bits: np.ndarray,
@@ -130,12 +132,15 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     ff = frame_features({n: images[n] for n in sub.names}, full_scales, sub, opt.sift, masks)
     timing["features_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    pairs = match_all_pairs(ff, sub, opt.match)
+    # the tracks' sides pass the looser track_ratio (their cycle check is what rejects false
+    # matches); the pairwise matches, the ratio
+    sides = match_all_pairs(ff, sub, opt.match, ratio=max(opt.match.ratio, opt.match.track_ratio))
+    pairs = [p.passing(opt.match.ratio) for p in sides]
     timing["matching_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    closing = closing_matches(pairs, ff.features, ff.normalized, list(sub), opt.match) \
-        if len(sub) >= 3 and opt.match.close_cycles else []
-    tracks = build_tracks(pairs + closing, [len(f) for f in ff.features]) if len(sub) >= 3 else None
+    if len(sub) >= 3 and opt.match.close_cycles:
+        sides = sides + closing_matches(sides, ff.features, ff.normalized, list(sub), opt.match)
+    tracks = build_tracks(sides, [len(f) for f in ff.features]) if len(sub) >= 3 else None
     timing["triplets_s"] = time.perf_counter() - t0
     V = len(sub)
     n_cam = len(rig)
@@ -188,7 +193,12 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     n_matches = {f"{sub[p.i].name}-{sub[p.j].name}": len(p) for p in pairs}
     in_tracks = 0
     if tracks is not None and len(tracks):
-        in_tracks = int(sum(((tracks.features[:, p.i] >= 0) & (tracks.features[:, p.j] >= 0)).sum() for p in pairs))
+        F = tracks.features
+        for p in pairs:   # pairwise matches both of whose features lie in one track
+            both = (F[:, p.i] >= 0) & (F[:, p.j] >= 0)
+            n_j = len(ff.features[p.j])
+            in_tracks += int(np.isin(p.idx_i.astype(np.int64) * n_j + p.idx_j,
+                                     F[both, p.i] * n_j + F[both, p.j]).sum())
     meta = {
         "cameras_used": sub.names,
         "cameras_missing": [cam.name for cam in rig if cam.name not in images],
@@ -196,7 +206,7 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
         "n_matches": n_matches,
         "n_tracks": 0 if tracks is None else len(tracks),
         "tracks_rejected": {} if tracks is None else tracks.rejected,
-        "closing_matches": int(sum(len(c) for c in closing)),
+        "track_sides": int(sum(len(p) for p in sides)),
         "pairwise_matches_in_tracks": in_tracks,
         "share_of_pairwise_in_triplets": in_tracks / max(1, sum(n_matches.values())),
         "pairwise": pw_stats,

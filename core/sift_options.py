@@ -9,7 +9,8 @@ from dataclasses import dataclass
 class SiftOptions:
     max_features: int = 0              # 0 = every feature SIFT finds
     contrast_threshold: float = 0.02   # OpenCV's default 0.04 finds too few on dark fabric
-    edge_threshold: float = 30.0       # OpenCV and COLMAP use 10: on fabric, 30 gives 16 % more accurate triplets
+    edge_threshold: float = 10.0       # 30 gives 16 % more accurate triplets, but edge-like keypoints on the
+                                       # canopy's outline push the pairwise cloud's hull out (area +3 %)
     octave_layers: int = 3
     sigma: float = 1.6
     gamma: float = 0.5                 # 8-bit mapping: brightness**gamma stretches the dark canopy

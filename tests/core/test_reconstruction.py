@@ -14,7 +14,7 @@ from chutescope.core.cloud_accuracy import (depth_noise_bound, matching_noise_px
 from chutescope.core.cloud_store import finished_frames, frame_file, read_frame_clouds
 from chutescope.core.matching import PairMatches, normalized
 from chutescope.core.pose_correction import correct_poses, pitch_yaw_roll_deg
-from chutescope.core.reconstruction import reconstruct_frame_set
+from chutescope.core.reconstruction import ReconstructOptions, reconstruct_frame_set
 from chutescope.core.rig_io import load_rig
 from chutescope.core.rotation import rot_x, rot_y, rot_z
 from chutescope.core.synth.uplook import aspire_rig, make_uplook_take
@@ -217,6 +217,24 @@ def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
     assert median <= 1.5 * bound
     assert p95 <= 4 * bound
     assert min(coverage) >= 0.8
+
+
+def test_track_sides_at_the_looser_ratio_hold_the_pairwise_matches(small_take):
+    from chutescope.core.matching import MatchOptions
+    from chutescope.core.reconstruction import frame_features, match_all_pairs
+
+    take = load_take(small_take)
+    fs = next(take.time_base.frame_set(k) for k in range(take.time_base.n_sets) if take.time_base.frame_set(k).complete)
+    images = {n: take.read_frame(n, i) for n, i in fs.frames.items()}
+    ff = frame_features(images, {n: take.sources[n].full_scale for n in images}, take.rig, ReconstructOptions().sift)
+    options = MatchOptions()
+    strict = match_all_pairs(ff, take.rig, options)
+    sides = match_all_pairs(ff, take.rig, options, ratio=options.track_ratio)
+    for p, q in zip(strict, sides):
+        assert len(q) > len(p) and np.all(p.ratio < options.ratio)
+        kept = q.passing(options.ratio)
+        assert np.array_equal(kept.idx_i, p.idx_i) and np.array_equal(kept.idx_j, p.idx_j)
+        assert np.array_equal(kept.distance, p.distance)
 
 
 def _coverage(X, cam, scene, cell_px=16):
