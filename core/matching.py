@@ -167,6 +167,8 @@ def rectifying_rotations(ci: Camera, cj: Camera) -> tuple[np.ndarray, np.ndarray
     if abs(e1[2]) > limit or abs(e1 @ j_to_i[:, 2]) > limit:
         return None
     e2 = np.cross(np.array([0.0, 0.0, 1.0]) + j_to_i[:, 2], e1)
+    if not np.linalg.norm(e2) > 1e-6:   # the axes' mean along the baseline, or opposed axes
+        return None
     e2 /= np.linalg.norm(e2)
     M = np.stack([e1, e2, np.cross(e1, e2)])
     return M, M @ j_to_i
@@ -183,7 +185,8 @@ def _rectified(M: np.ndarray, xn: np.ndarray) -> np.ndarray:
 
 def _rectified_gain(M: np.ndarray, cam: Camera, xn: np.ndarray) -> float:
     """Largest factor by which the rectified coordinates of camera `cam` change per pixel of it
-    (largest singular value of the map's Jacobian) over the given points."""
+    (largest singular value of the map's Jacobian) at the given points (NaN where the map is
+    undefined there)."""
     w = np.column_stack([xn, np.ones(len(xn))]) @ M.T
     d = np.empty((len(xn), 2, 2))
     for a in range(2):
@@ -207,7 +210,13 @@ def _candidates_rectified(ci: Camera, cj: Camera, rot: tuple[np.ndarray, np.ndar
     if np.isnan(ri[valid]).any() or np.isnan(rj[ok_j]).any() or any(np.isnan(e[valid]).any() for e in ends):
         return None
     idx_j = np.nonzero(ok_j)[0]
-    tol = 1.1 * gate * _rectified_gain(M_j, cj, xn_j[idx_j]) + 1e-12
+    # the map's gain over every place a feature and its nearest segment point can be (within the
+    # gate of a feature): the features and a grid over the image grown by the gate
+    u, v = np.meshgrid(np.linspace(-gate, cj.width + gate, 17), np.linspace(-gate, cj.height + gate, 17))
+    places = np.vstack([xn_j[idx_j], cj.pixels_to_normalized(np.column_stack([u.ravel(), v.ravel()]))])
+    if np.isnan(_rectified(M_j, places)).any():
+        return None
+    tol = 1.1 * gate * _rectified_gain(M_j, cj, places) + 1e-12
     order = idx_j[np.argsort(rj[idx_j, 1], kind="stable")]
     y_sorted = rj[order, 1]
     idx = np.nonzero(valid)[0]

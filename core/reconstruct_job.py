@@ -77,6 +77,8 @@ class ReconstructConfig:
     def pose_options_dict(self) -> dict:
         """The options the pose correction's features are found with."""
         d = self.options.as_dict()
+        for name in ("track_ratio", "close_cycles"):   # the clouds' track building only (frame_triplets)
+            d["match"].pop(name, None)
         if self.pose_suppress_lines and not d["sift"].get("thin_line_contrast"):
             d["sift"]["thin_line_contrast"] = POSE_THIN_LINE_CONTRAST
         return d
@@ -262,9 +264,9 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     finest = np.concatenate([res["finest"] for res in done]) if done else np.zeros(0, bool)
     owners = np.concatenate([np.full(len(res["xn"]), res["frame"]) for res in done]) if done else None
     hold_ratio = None if config.fit_weak else HOLD_WEAK_RATIO
-    solve = lambda use, fit_below: correct_poses(xn[use], take.rig, frames=None if owners is None else owners[use],
-                                                 max_triplets=config.max_triplets, seed=config.seed,
-                                                 hold_weak_ratio=hold_ratio, fit_weak_max_std_deg=fit_below)
+    solve = lambda use, fit_below, hold=hold_ratio: correct_poses(
+        xn[use], take.rig, frames=None if owners is None else owners[use], max_triplets=config.max_triplets,
+        seed=config.seed, hold_weak_ratio=hold, fit_weak_max_std_deg=fit_below)
     pc, notes, triplets_from = None, [], "all octaves"
     if config.pose_finest_octave:
         # the free fit of the weak combination is trusted only from finest-octave triplets (the
@@ -280,8 +282,10 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
                          f"combination only to {pc.weakest['std_deg']:.3f} deg (fitted below "
                          f"{FIT_WEAK_MAX_STD_DEG} deg): it is held, and every octave's {len(xn)} triplets are used")
             pc, triplets_from = None, "all octaves"
+            # held whatever every octave's triplets make of it: their free fit of it is biased
+            hold_ratio = 1.0
     try:
-        pc = pc or solve(np.ones(len(xn), bool), None)
+        pc = pc or solve(np.ones(len(xn), bool), None, hold_ratio)
     except InputError as e:
         return None, {"status": "failed", "reason": str(e), "frames_failed": summary.failed}
     report = dict(pc.report(), frames=pick, frames_failed=[list(f) for f in summary.failed],

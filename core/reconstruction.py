@@ -53,6 +53,9 @@ class ReconstructOptions:
     def from_dict(cls, d: dict | None) -> "ReconstructOptions":
         d = d or {}
         match = dict(d.get("match", {}))
+        # fields left out when off (as_dict): a stored dict without them was computed with them off
+        match.setdefault("close_cycles", False)
+        match.setdefault("track_ratio", match.get("ratio", MatchOptions.ratio))
         if "depth_range_m" in match:
             match["depth_range_m"] = tuple(match["depth_range_m"])
         clean = dict(d.get("clean", {}))

@@ -318,6 +318,15 @@ def test_pose_options_paint_lines_over_for_the_pose_features_only():
     assert config.pose_options_dict()["sift"]["thin_line_contrast"] == POSE_THIN_LINE_CONTRAST
     assert "thin_line_contrast" not in config.options_dict()["sift"]   # the clouds' options and stamps
     assert "thin_line_contrast" not in ReconstructConfig(pose_suppress_lines=False).pose_options_dict()["sift"]
+    # the clouds' track building: on by default, left out of the dict when off, and off when left out
+    from chutescope.core.matching import MatchOptions
+    from chutescope.core.reconstruction import ReconstructOptions
+    on = ReconstructOptions()
+    assert ReconstructOptions.from_dict(on.as_dict()) == on
+    off = ReconstructOptions(match=MatchOptions(close_cycles=False, track_ratio=0.85))
+    assert {"close_cycles", "track_ratio"}.isdisjoint(off.as_dict()["match"])
+    assert ReconstructOptions.from_dict(off.as_dict()) == off
+    assert {"close_cycles", "track_ratio"}.isdisjoint(config.pose_options_dict()["match"])   # frame_triplets
 
 
 def test_finest_octave_tracks_checks_every_view_that_sees_the_track():
