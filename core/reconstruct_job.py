@@ -268,6 +268,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
         xn[use], take.rig, frames=None if owners is None else owners[use], max_triplets=config.max_triplets,
         seed=config.seed, hold_weak_ratio=hold, fit_weak_max_std_deg=fit_below)
     pc, notes, triplets_from = None, [], "all octaves"
+    # (where the finest octave's triplets cannot fit the weak combination, it is held whatever
+    # every octave's make of it, hold_ratio 1: their free fit of it is biased)
     if config.pose_finest_octave:
         # the free fit of the weak combination is trusted only from finest-octave triplets (the
         # module's notes); from every octave it is biased by 10 sigma or more
@@ -276,13 +278,13 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
             triplets_from = "finest octave"
         except InputError:
             notes.append(f"the finest octave gave too few triplets ({int(finest.sum())}): every octave's are used")
+            hold_ratio = 1.0 if config.fit_weak is None else hold_ratio
         if pc is not None and config.fit_weak is None and pc.weakest.get("held_at_calibration"):
             # they do not pin the weak combination down: held, the rest is better determined by all
             notes.append(f"the finest octave's {int(finest.sum())} triplets determine the least determined "
                          f"combination only to {pc.weakest['std_deg']:.3f} deg (fitted below "
                          f"{FIT_WEAK_MAX_STD_DEG} deg): it is held, and every octave's {len(xn)} triplets are used")
             pc, triplets_from = None, "all octaves"
-            # held whatever every octave's triplets make of it: their free fit of it is biased
             hold_ratio = 1.0
     try:
         pc = pc or solve(np.ones(len(xn), bool), None, hold_ratio)
