@@ -149,7 +149,12 @@ def deeper_than_neighbours(p: np.ndarray, sigma_z: np.ndarray, *, neighbours: in
 
 def frame_matching_noise_px(clouds: FrameClouds) -> float:
     """Per-coordinate matching noise of the frame, from its triplets' residuals (the pairwise
-    points have one degree of freedom each, too few to tell noise from error)."""
+    points have one degree of freedom each, too few to tell noise from error): the paper's
+    triplets' as the reconstruction measured it (meta `matching_noise_px`), else, for clouds
+    stored before it did, every triplet's."""
+    stored = clouds.meta.get("matching_noise_px")
+    if isinstance(stored, (int, float)) and stored > 0:
+        return float(stored)
     tri = clouds.clouds["triplet"]
     if len(tri) < MIN_POINTS:
         return DEFAULT_SIGMA_PX

@@ -15,6 +15,7 @@ from itertools import combinations
 import numpy as np
 
 from .camera import Rig
+from .cloud_accuracy import matching_noise_px
 from .cloud_store import Cloud, FrameClouds
 from .cycle_closing import closing_matches
 from .features import Features, SiftOptions, detect_sift
@@ -22,6 +23,9 @@ from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
 from .tracks import build_tracks
 from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, triangulate
+
+
+NOISE_MIN_TRIPLETS = 20   # fewer paper triplets than this measure no matching noise
 
 
 @dataclass
@@ -120,7 +124,7 @@ def _cloud(X: np.ndarray, uv: np.ndarray, inten: np.ndarray, cams, camera_bits: 
     cloud = Cloud(xyz=X[keep], reproj_px=rms[keep], n_views=seen[keep].sum(axis=1), cameras=camera_bits[keep],
                   intensity=inten[keep], depth_m=cam0.world_to_camera(X[keep])[:, 2] if keep.any() else np.zeros(0),
                   angle_deg=angle[keep])
-    return cloud, {"triangulated": int(len(X)), "kept": int(keep.sum()), "rejected": reasons}
+    return cloud, {"triangulated": int(len(X)), "kept": int(keep.sum()), "rejected": reasons}, keep
 
 
 def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
@@ -190,18 +194,26 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
 
     t0 = time.perf_counter()
     cams = list(sub)
-    pw, pw_stats = _cloud(X_p, uv_p, inten_p, cams, bits_p, opt.clean, opt.match.depth_range_m)
-    tr, tr_stats = _cloud(X_t, uv_t, inten_t, cams, bits_t, opt.clean, opt.match.depth_range_m)
+    pw, pw_stats, _ = _cloud(X_p, uv_p, inten_p, cams, bits_p, opt.clean, opt.match.depth_range_m)
+    tr, tr_stats, tr_keep = _cloud(X_t, uv_t, inten_t, cams, bits_t, opt.clean, opt.match.depth_range_m)
     timing["cleaning_s"] = time.perf_counter() - t0
     n_matches = {f"{sub[p.i].name}-{sub[p.j].name}": len(p) for p in pairs}
     in_tracks = 0
+    strict = np.zeros(0, bool)   # tracks every side of which is a pairwise match (the paper's triplets)
     if tracks is not None and len(tracks):
         F = tracks.features
+        strict = np.ones(len(F), bool)
         for p in pairs:   # pairwise matches both of whose features lie in one track
             both = (F[:, p.i] >= 0) & (F[:, p.j] >= 0)
             n_j = len(ff.features[p.j])
-            in_tracks += int(np.isin(p.idx_i.astype(np.int64) * n_j + p.idx_j,
-                                     F[both, p.i] * n_j + F[both, p.j]).sum())
+            match_keys = p.idx_i.astype(np.int64) * n_j + p.idx_j
+            in_tracks += int(np.isin(match_keys, F[both, p.i] * n_j + F[both, p.j]).sum())
+            strict[both] &= np.isin(F[both, p.i] * n_j + F[both, p.j], match_keys)
+    # the matching noise from the paper's triplets only: closed and looser sides carry
+    # correspondences a little off, which the noise-driven estimates (area SIMEX) must not take in
+    strict_kept = strict[tr_keep] if len(strict) else np.zeros(0, bool)
+    noise = matching_noise_px(tr.reproj_px[strict_kept].astype(float) ** 2 * tr.n_views[strict_kept],
+                              tr.n_views[strict_kept].astype(int)) if strict_kept.sum() >= NOISE_MIN_TRIPLETS else None
     meta = {
         "cameras_used": sub.names,
         "cameras_missing": [cam.name for cam in rig if cam.name not in images],
@@ -212,6 +224,7 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
         "track_sides": int(sum(len(p) for p in sides)),
         "pairwise_matches_in_tracks": in_tracks,
         "share_of_pairwise_in_triplets": in_tracks / max(1, sum(n_matches.values())),
+        "matching_noise_px": noise, "matching_noise_triplets": int(strict_kept.sum()),
         "pairwise": pw_stats,
         "triplet": tr_stats,
         "timing_s": timing,

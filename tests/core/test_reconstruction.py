@@ -186,7 +186,7 @@ def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
     true = Rig([true[n] for n in take.camera_names])
     full = {n: take.sources[n].full_scale for n in take.camera_names}
     tb = take.time_base
-    errors, sigmas, coverage, matches, share = [], [], [], [], []
+    errors, sigmas, coverage, matches, share, paper_noise = [], [], [], [], [], []
     pooled_sq, pooled_views = [], []
     for k in range(tb.n_sets):
         fs = tb.frame_set(k)
@@ -202,6 +202,7 @@ def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
         pooled_views.append(tri.n_views.astype(int))
         sigmas.append((tri.xyz[on], np.ones((on.sum(), 3), bool)))
         matches.append(sum(result.meta["n_matches"].values()) / 3)
+        paper_noise.append(result.meta["matching_noise_px"])
         share.append(result.meta["share_of_pairwise_in_triplets"])
         coverage.append(_coverage(result.clouds["pairwise"].xyz, true[0], scene))
     sigma_px = matching_noise_px(np.concatenate(pooled_sq), np.concatenate(pooled_views))
@@ -214,6 +215,8 @@ def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
           f"({p95 / bound:.2f}x); pairwise coverage {np.min(coverage):.0%}..{np.max(coverage):.0%}; "
           f"matches per pair {np.mean(matches):.0f}; share of pairwise in triplets {np.mean(share):.0%}")
     assert len(errors) >= 3 and len(err) > 150
+    # the paper's triplets (every side a pairwise match) fit tighter than the closed and looser ones
+    assert all(n is not None for n in paper_noise) and np.median(paper_noise) < sigma_px
     assert median <= 1.5 * bound
     assert p95 <= 4 * bound
     assert min(coverage) >= 0.8
