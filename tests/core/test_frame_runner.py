@@ -179,8 +179,12 @@ def test_console_progress(tmp_path):
 
 # --- interruption and resume ------------------------------------------------------------------
 
+# the runner is a command started from a terminal: Ctrl-C raises KeyboardInterrupt in it. (A
+# subprocess inherits an ignored SIGINT across exec, and by this point of a full test run
+# something has left SIGINT ignored in pytest's own process.)
 RUNNER = """
-import json, sys
+import json, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.append({root!r})
 from functools import partial
 from chutescope.core.cloud_store import finished_frames, write_failure
