@@ -207,8 +207,9 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
             both = (F[:, p.i] >= 0) & (F[:, p.j] >= 0)
             n_j = len(ff.features[p.j])
             match_keys = p.idx_i.astype(np.int64) * n_j + p.idx_j
-            in_tracks += int(np.isin(match_keys, F[both, p.i] * n_j + F[both, p.j]).sum())
-            strict[both] &= np.isin(F[both, p.i] * n_j + F[both, p.j], match_keys)
+            track_keys = F[both, p.i] * n_j + F[both, p.j]
+            in_tracks += int(np.isin(match_keys, track_keys).sum())
+            strict[both] &= np.isin(track_keys, match_keys)
     # the matching noise from the paper's triplets only: closed and looser sides carry
     # correspondences a little off, which the noise-driven estimates (area SIMEX) must not take in
     strict_kept = strict[tr_keep] if len(strict) else np.zeros(0, bool)
