@@ -6,7 +6,8 @@ are (camera, feature) and whose edges are the pairwise matches, a connected comp
 two features of one camera is inconsistent and rejected whole; in a consistent component, a
 view confirmed by a single match (a dead end, no cycle through it) is pruned repeatedly; what
 remains with three or more views is a cycle-consistent track. For three cameras this is
-exactly the paper's triplet.
+exactly the paper's triplet. The inconsistent components are returned too: core.track_resolution
+keeps the one track of such a component that a single point explains.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ class Tracks:
 
     features: np.ndarray
     rejected: dict[str, int] = field(default_factory=dict)
+    inconsistent: list[np.ndarray] = field(default_factory=list)   # per rejected component: (m, 2) camera, feature
 
     def __len__(self) -> int:
         return len(self.features)
@@ -39,10 +41,13 @@ def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int
     offsets = np.concatenate([[0], np.cumsum(n_features)]).astype(np.int64)
     n_nodes = int(offsets[-1])
     rejected = {"inconsistent": 0, "no_cycle": 0}
+    empty = Tracks(np.zeros((0, n_cam), dtype=np.int64), rejected)
     if n_nodes == 0 or not any(len(p) for p in pairs):
-        return Tracks(np.zeros((0, n_cam), dtype=np.int64), rejected)
-    u = np.concatenate([offsets[p.i] + p.idx_i for p in pairs])
-    v = np.concatenate([offsets[p.j] + p.idx_j for p in pairs])
+        return empty
+    u = np.concatenate([offsets[p.i] + p.idx_i for p in pairs]).astype(np.int64)
+    v = np.concatenate([offsets[p.j] + p.idx_j for p in pairs]).astype(np.int64)
+    edge = np.unique(np.minimum(u, v) * n_nodes + np.maximum(u, v))   # one edge per matched pair of features
+    u, v = edge // n_nodes, edge % n_nodes
     graph = coo_matrix((np.ones(len(u)), (u, v)), shape=(n_nodes, n_nodes)).tocsr()
     _, label = connected_components(graph, directed=False)
     used = np.zeros(n_nodes, bool)
@@ -50,45 +55,40 @@ def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int
     used[v] = True
     nodes = np.nonzero(used)[0]
     camera_of = np.searchsorted(offsets, nodes, side="right") - 1
+    order = np.argsort(label[nodes], kind="stable")
+    nodes, camera_of = nodes[order], camera_of[order]
     comp = label[nodes]
-    order = np.argsort(comp, kind="stable")
-    nodes, camera_of, comp = nodes[order], camera_of[order], comp[order]
-    starts = np.nonzero(np.r_[True, comp[1:] != comp[:-1]])[0]
-    ends = np.r_[starts[1:], len(comp)]
+    first = np.r_[True, comp[1:] != comp[:-1]]
+    group = np.cumsum(first) - 1                       # component of each node, 0.. in label order
+    size = np.bincount(group)
+    # distinct cameras per component: a component holding two features of one camera is inconsistent
+    pair_key = np.unique(group * n_cam + camera_of)
+    n_distinct = np.bincount(pair_key // n_cam, minlength=len(size))
+    candidate = size >= min_views                      # a two-view component is a pairwise match
+    consistent = candidate & (n_distinct == size)
+    bad = candidate & ~consistent
+    rejected["inconsistent"] = int(bad.sum())
+    in_bad = bad[group]
+    cuts = np.flatnonzero(first[in_bad])[1:]
+    inconsistent = np.split(np.column_stack([camera_of[in_bad], nodes[in_bad] - offsets[camera_of[in_bad]]]), cuts) \
+        if in_bad.any() else []
 
-    degree = np.zeros(n_nodes, dtype=np.int64)
-    np.add.at(degree, u, 1)
-    np.add.at(degree, v, 1)
-    tracks = []
-    sym = graph + graph.T
-    for s, e in zip(starts, ends):
-        cams = camera_of[s:e]
-        if e - s < min_views:
-            continue  # a two-view component is a pairwise match, not a candidate track
-        if len(np.unique(cams)) != e - s:
-            rejected["inconsistent"] += 1
-            continue
-        members = nodes[s:e]
-        # every edge of a member lies inside its component, so the global degree is the track's
-        keep = members if np.all(degree[members] >= 2) else _prune(sym, members)
-        if len(keep) < min_views:
-            rejected["no_cycle"] += 1
-            continue
-        row = np.full(n_cam, -1, dtype=np.int64)
-        kc = np.searchsorted(offsets, keep, side="right") - 1
-        row[kc] = keep - offsets[kc]
-        tracks.append(row)
-    feats = np.array(tracks, dtype=np.int64).reshape(-1, n_cam)
-    return Tracks(feats, rejected)
-
-
-def _prune(sym, members: np.ndarray) -> np.ndarray:
-    """Remove views with fewer than two matches inside the track until none is left."""
-    sub = sym[members][:, members].toarray() > 0
-    alive = np.ones(len(members), bool)
+    # in the consistent components, views confirmed by a single match are pruned repeatedly (the
+    # 2-core); every edge of a node lies inside its component, so this runs on all of them at once
+    alive = np.zeros(n_nodes, bool)
+    alive[nodes[consistent[group]]] = True
     while True:
-        deg = (sub & alive[None, :] & alive[:, None]).sum(axis=1)
-        dead = alive & (deg < 2)
+        both = alive[u] & alive[v]
+        degree = np.bincount(u[both], minlength=n_nodes) + np.bincount(v[both], minlength=n_nodes)
+        dead = alive & (degree < 2)
         if not dead.any():
-            return members[alive]
+            break
         alive &= ~dead
+    kept = np.bincount(group, weights=alive[nodes], minlength=len(size)).astype(int)
+    track = consistent & (kept >= min_views)
+    rejected["no_cycle"] = int((consistent & ~track).sum())
+    row_of = np.cumsum(track) - 1
+    sel = alive[nodes] & track[group]
+    feats = np.full((int(track.sum()), n_cam), -1, dtype=np.int64)
+    feats[row_of[group[sel]], camera_of[sel]] = nodes[sel] - offsets[camera_of[sel]]
+    return Tracks(feats, rejected, inconsistent)
