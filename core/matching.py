@@ -29,6 +29,8 @@ class MatchOptions:
     depth_range_m: tuple[float, float] = (5.0, 1000.0)  # along camera i's axis
     piece_px: float = 24.0                # epipolar segment pieces per k-d tree query
     close_cycles: bool = True             # the clouds' tracks: close a cycle's missing side (core.cycle_closing)
+    resolve_inconsistent: bool = True     # the clouds' tracks: keep the best-fitting track of an inconsistent
+                                          # component (core.track_resolution)
 
 
 @dataclass

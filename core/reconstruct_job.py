@@ -77,7 +77,7 @@ class ReconstructConfig:
     def pose_options_dict(self) -> dict:
         """The options the pose correction's features are found with."""
         d = self.options.as_dict()
-        for name in ("track_ratio", "close_cycles"):   # the clouds' track building only (frame_triplets)
+        for name in ("track_ratio", "close_cycles", "resolve_inconsistent"):   # the clouds' track building only
             d["match"].pop(name, None)
         if self.pose_suppress_lines and not d["sift"].get("thin_line_contrast"):
             d["sift"]["thin_line_contrast"] = POSE_THIN_LINE_CONTRAST

@@ -1,10 +1,11 @@
 """Reconstruction of one synchronized frame set into the paper's two clouds (Sec. IV.C):
 features in every camera -> epipolar-guided pairwise matches for every camera pair ->
-cycles' missing sides closed (core.cycle_closing) -> cycle-consistent tracks -> triangulation
--> cleaning, each rejection counted by reason.
+cycles' missing sides closed (core.cycle_closing) -> cycle-consistent tracks, and the
+best-fitting track of each inconsistent component that one point explains (core.track_resolution)
+-> triangulation -> cleaning, each rejection counted by reason.
 
     pairwise: every pairwise match, triangulated from its two views (coverage)
-    triplet:  every cycle-consistent track of three or more views (accuracy)
+    triplet:  every track of three or more views (accuracy)
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from .cycle_closing import closing_matches
 from .features import Features, SiftOptions, detect_sift
 from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
+from .track_resolution import resolve_inconsistent
 from .tracks import build_tracks
 from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, triangulate
 
@@ -47,8 +49,9 @@ class ReconstructOptions:
         # keep matching their stamps
         if not d["sift"]["thin_line_contrast"]:
             del d["sift"]["thin_line_contrast"]
-        if not d["match"]["close_cycles"]:
-            del d["match"]["close_cycles"]
+        for name in ("close_cycles", "resolve_inconsistent"):
+            if not d["match"][name]:
+                del d["match"][name]
         if d["match"]["track_ratio"] <= d["match"]["ratio"]:
             del d["match"]["track_ratio"]
         return d
@@ -59,6 +62,7 @@ class ReconstructOptions:
         match = dict(d.get("match", {}))
         # fields left out when off (as_dict): a stored dict without them was computed with them off
         match.setdefault("close_cycles", False)
+        match.setdefault("resolve_inconsistent", False)
         match.setdefault("track_ratio", match.get("ratio", MatchOptions.ratio))
         if "depth_range_m" in match:
             match["depth_range_m"] = tuple(match["depth_range_m"])
@@ -139,8 +143,8 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     ff = frame_features({n: images[n] for n in sub.names}, full_scales, sub, opt.sift, masks)
     timing["features_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    # the tracks' sides pass the looser track_ratio (their cycle check is what rejects false
-    # matches); the pairwise matches, the ratio
+    # the tracks' sides pass the looser track_ratio (their cycle check and the geometry of three
+    # views are what reject false matches); the pairwise matches, the ratio
     sides = match_all_pairs(ff, sub, opt.match, ratio=max(opt.match.ratio, opt.match.track_ratio))
     pairs = [p.passing(opt.match.ratio) for p in sides]
     timing["matching_s"] = time.perf_counter() - t0
@@ -148,6 +152,13 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     if len(sub) >= 3 and opt.match.close_cycles:
         sides = sides + closing_matches(sides, ff.features, ff.normalized, list(sub), opt.match)
     tracks = build_tracks(sides, [len(f) for f in ff.features]) if len(sub) >= 3 else None
+    n_resolved = 0
+    if tracks is not None and opt.match.resolve_inconsistent and tracks.inconsistent:
+        extra = resolve_inconsistent(tracks.inconsistent, sides, ff.features, ff.normalized, list(sub),
+                                     opt.clean.max_reproj_px)
+        n_resolved = len(extra)
+        tracks.features = np.vstack([tracks.features, extra])
+        tracks.rejected["inconsistent"] -= n_resolved
     timing["triplets_s"] = time.perf_counter() - t0
     V = len(sub)
     n_cam = len(rig)
@@ -222,6 +233,7 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
         "n_matches": n_matches,
         "n_tracks": 0 if tracks is None else len(tracks),
         "tracks_rejected": {} if tracks is None else tracks.rejected,
+        "tracks_from_inconsistent": n_resolved,
         "track_sides": int(sum(len(p) for p in sides)),
         "pairwise_matches_in_tracks": in_tracks,
         "share_of_pairwise_in_triplets": in_tracks / max(1, sum(n_matches.values())),

@@ -180,6 +180,49 @@ def small_take(tmp_path_factory):
     return path.parent
 
 
+def _features(cam_name, xy):
+    from chutescope.core.features import Features
+
+    n = len(xy)
+    return Features(cam_name, np.asarray(xy, float), np.zeros((n, 128), np.float32), np.ones(n, np.float32),
+                    np.zeros(n, np.float32))
+
+
+def test_inconsistent_components_keep_the_track_one_point_explains():
+    from chutescope.core.track_resolution import resolve_inconsistent
+
+    rig, X = _canopy_points(3, seed=4)
+    cams = list(rig)
+    axis0 = X[1] - cams[0].center
+    Q = cams[0].center + 0.8 * axis0          # on camera 1's ray through X[1], 20 % nearer
+    uv = [np.vstack([c.project(X), c.project(Q[None])]) for c in cams]   # rows: X0, X1, X2, Q
+    # camera 1's features: X0, X0 shifted 30 px (a wrong second feature), X1, X2, X2 shifted 0.1 px
+    xy0 = np.vstack([uv[0][0], uv[0][0] + [30.0, 0.0], uv[0][1], uv[0][2], uv[0][2] + [0.1, 0.0]])
+    # cameras 2 and 3: X0, X1, Q, X2
+    xy1, xy2 = uv[1][[0, 1, 3, 2]], uv[2][[0, 1, 3, 2]]
+    feats = [_features(c.name, xy) for c, xy in zip(cams, (xy0, xy1, xy2))]
+    norm = [normalized(c, f.xy) for c, f in zip(cams, feats)]
+    pairs = [
+        # X0: 1-2, 2-3, then 3 back to the wrong feature of camera 1
+        # X1: camera 1's feature matched to X1 in camera 2 and to Q in camera 2, Q matched on to camera 3:
+        #     two points explain it exactly, so neither is kept
+        # X2: the cycle leads back to a feature 0.1 px away, the same point either way
+        _pm(0, 1, [0, 2, 2, 3], [0, 1, 2, 3]),
+        _pm(1, 2, [0, 1, 2, 3], [0, 1, 2, 3]),
+        _pm(0, 2, [1, 4], [0, 3]),
+    ]
+    tracks = build_tracks(pairs, [len(f) for f in feats])
+    assert len(tracks) == 0 and tracks.rejected["inconsistent"] == 3
+    assert sorted(len(c) for c in tracks.inconsistent) == [4, 4, 5]
+    kept = resolve_inconsistent(tracks.inconsistent, pairs, feats, norm, cams, max_reproj_px=0.5)
+    assert sorted(kept.tolist()) == [[0, 0, 0], [3, 3, 3]]
+    # X0 in cameras 2 and 3 leading to two wrong features of camera 1: no candidate fits, none is kept
+    wrong = [_pm(0, 1, [1], [0]), _pm(1, 2, [0], [0]), _pm(0, 2, [2], [0])]
+    comps = build_tracks(wrong, [len(f) for f in feats]).inconsistent
+    assert len(comps) == 1
+    assert resolve_inconsistent(comps, wrong, feats, norm, cams, max_reproj_px=0.5).shape == (0, 3)
+
+
 def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
     take = load_take(small_take)
     true = load_rig(small_take / "truth" / "cameras_true.toml", format="anipose")
@@ -326,10 +369,12 @@ def test_pose_options_paint_lines_over_for_the_pose_features_only():
     from chutescope.core.reconstruction import ReconstructOptions
     on = ReconstructOptions()
     assert ReconstructOptions.from_dict(on.as_dict()) == on
-    off = ReconstructOptions(match=MatchOptions(close_cycles=False, track_ratio=0.85))
-    assert {"close_cycles", "track_ratio"}.isdisjoint(off.as_dict()["match"])
+    off = ReconstructOptions(match=MatchOptions(close_cycles=False, track_ratio=0.85, resolve_inconsistent=False))
+    track_building = {"close_cycles", "track_ratio", "resolve_inconsistent"}
+    assert track_building <= set(on.as_dict()["match"])
+    assert track_building.isdisjoint(off.as_dict()["match"])
     assert ReconstructOptions.from_dict(off.as_dict()) == off
-    assert {"close_cycles", "track_ratio"}.isdisjoint(config.pose_options_dict()["match"])   # frame_triplets
+    assert track_building.isdisjoint(config.pose_options_dict()["match"])   # frame_triplets
 
 
 def test_finest_octave_tracks_checks_every_view_that_sees_the_track():
