@@ -23,7 +23,8 @@ from .camera import Camera
 @dataclass
 class MatchOptions:
     ratio: float = 0.85                   # Lowe ratio on RootSIFT distances, among epipolar candidates
-    track_ratio: float = 0.95             # the same for the sides of tracks: their cycle check rejects false matches
+    track_ratio: float = 1.0              # the same for the sides of tracks (1: none, mutual best only): their
+                                          # cycle check and the geometry of three views reject false matches
     max_descriptor_distance: float = 0.75  # a lone candidate must at least be this similar
     gate_px: float = 2.0                  # Sampson distance, pixels
     depth_range_m: tuple[float, float] = (5.0, 1000.0)  # along camera i's axis

@@ -30,9 +30,9 @@ Figures per size and pipeline, per frame set (the mean over the frame sets):
    process: Python, numpy, OpenCV, COLMAP's C++ heap), and the same after the imports and
    opening the take (which decodes a frame), before the first frame set is read;
  * features per image, matches per pair (ours: epipolar-guided matches; pycolmap: verified
-   inlier matches), triplets per frame (ours: cycle-consistent tracks, closed cycles included, before
-   cleaning; pycolmap: points with a
-   track of 3 or more images);
+   inlier matches), triplets per frame (ours: tracks of 3 or more views, closed cycles and tracks kept
+   from inconsistent components included, before cleaning; pycolmap: points with a track of 3 or
+   more images);
  * cloud points: ours pairwise (one point per pairwise match: a 3-view track gives 3 of them)
    and triplet; pycolmap all points (one per track) and those of track length >= 3;
  * accuracy: the distance of each point to the TRUE canopy mesh of its slot (open3d
