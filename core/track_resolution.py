@@ -5,13 +5,16 @@ camera, e.g. a1-b2-c3-a1'. Most such components are one surface point whose matc
 up a second feature nearby (a duplicate keypoint, a neighbouring blob of the weave): one of
 a1 and a1' is the point's image, the other is not. COLMAP keeps such points because it builds
 tracks from any two matches and filters them by reprojection; here the component's candidate
-tracks (one feature per camera, connected by matches, three views or more) are triangulated
-together and the one that fits its views best is kept, provided that
+tracks (at most one feature per camera, connected by matches, three views or more, in front of
+every camera) are triangulated together, and of those within the cleaning's RMS reprojection
+limit the one with the most views, then the smallest error, is kept, provided that no other
+candidate that fits nearly as well (RMS under AMBIGUITY_FACTOR times the best's) puts the point
+elsewhere (its point reprojects into the best's views beyond the limit): then two different
+surface points explain the component equally, and neither is kept.
 
-  * its reprojection error is within the cleaning's limit in RMS, and
-  * no other candidate that fits nearly as well (RMS under AMBIGUITY_FACTOR times the best's)
-    puts the point elsewhere (its point reprojects into the best's views beyond the limit):
-    two different surface points explain the component equally, and neither is kept.
+A kept track may be a chain (a1-b2-c3 whose cycle closed on a1' instead), which in a consistent
+component would be pruned as having no cycle: here the cycle is there, and the geometry of all
+the views decides which of its two ends in one camera the point is.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ import numpy as np
 
 from .camera import Camera
 from .matching import PairMatches
-from .triangulation import reprojection_px, triangulate
+from .triangulation import depth_in_views, reprojection_px, triangulate
 
 AMBIGUITY_FACTOR = 2.0     # a rival this close in RMS reprojection competes with the best
 RMS_FLOOR_PX = 0.05        # below this, differences in RMS are matching noise
@@ -35,7 +38,7 @@ def _candidates(components: list[np.ndarray], n_cam: int) -> tuple[np.ndarray, n
     for c, comp in enumerate(components):
         if len(comp) > MAX_COMPONENT_VIEWS:
             continue
-        per_cam = [comp[comp[:, 0] == v, 1].tolist() or [-1] for v in range(n_cam)]
+        per_cam = [comp[comp[:, 0] == v, 1].tolist() + [-1] for v in range(n_cam)]
         for choice in itertools.product(*per_cam):
             if sum(f >= 0 for f in choice) >= 3:
                 rows.append(choice)
@@ -91,8 +94,11 @@ def resolve_inconsistent(components: list[np.ndarray], sides: list[PairMatches],
         uv[s, v] = features[v].xy[F[s, v]]
     X = triangulate(xn, cams)
     err = reprojection_px(X, uv, cams)
-    rms = np.where(np.isfinite(err).sum(axis=1) == seen.sum(axis=1), _rms(err), np.inf)
-    order = np.lexsort((rms, owner))          # by component, best first
+    in_front = np.all(~seen | (depth_in_views(X, cams) > 0), axis=1)
+    rms = np.where((np.isfinite(err).sum(axis=1) == seen.sum(axis=1)) & in_front, _rms(err), np.inf)
+    views = seen.sum(axis=1)
+    # by component; within it the candidates within the limit first, most views first, then the best fit
+    order = np.lexsort((rms, -views, rms > max_reproj_px, owner))
     owner_sorted = owner[order]
     starts = np.flatnonzero(np.r_[True, owner_sorted[1:] != owner_sorted[:-1]])
     ends = np.r_[starts[1:], len(order)]

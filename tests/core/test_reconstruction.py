@@ -223,6 +223,36 @@ def test_inconsistent_components_keep_the_track_one_point_explains():
     assert resolve_inconsistent(comps, wrong, feats, norm, cams, max_reproj_px=0.5).shape == (0, 3)
 
 
+def test_inconsistent_components_of_a_larger_rig_may_leave_a_camera_out():
+    """Four cameras: X0's cycle through cameras 1-3 is closed, and a wrong second feature of camera
+    1 drags camera 4 into the component (matched to camera 3 and camera 4). The kept track is the
+    three views that one point explains, camera 4 left out; it is not forced to take a feature of
+    every camera."""
+    import dataclasses
+
+    from chutescope.core.track_resolution import resolve_inconsistent
+
+    rig, X = _canopy_points(1, seed=5)
+    cams = list(rig) + [dataclasses.replace(rig[2], name="cam4", t=rig[2].t + np.array([1.5, 0.0, 0.0]))]
+    uv = [c.project(X) for c in cams]
+    xy = [np.vstack([uv[0], uv[0] + [25.0, 0.0]])] + [u for u in uv[1:3]] + [uv[3] + [0.0, 25.0]]
+    feats = [_features(c.name, p) for c, p in zip(cams, xy)]
+    norm = [normalized(c, f.xy) for c, f in zip(cams, feats)]
+    pairs = [_pm(0, 1, [0], [0]), _pm(1, 2, [0], [0]), _pm(0, 2, [0, 1], [0, 0]), _pm(0, 3, [1], [0])]
+    comps = build_tracks(pairs, [len(f) for f in feats]).inconsistent
+    assert len(comps) == 1 and len(comps[0]) == 5
+    kept = resolve_inconsistent(comps, pairs, feats, norm, cams, max_reproj_px=0.5)
+    assert kept.tolist() == [[0, 0, 0, -1]]
+
+
+def test_a_match_given_twice_confirms_a_view_once():
+    """Matches are undirected: the same pair of features listed twice (or in both directions) is
+    one match, so a chain stays a chain and its dead-end views are pruned."""
+    pairs = [_pm(0, 1, [0], [0]), _pm(1, 0, [0], [0]), _pm(1, 2, [0], [0]), _pm(2, 1, [0], [0])]
+    tracks = build_tracks(pairs, [1, 1, 1])
+    assert len(tracks) == 0 and tracks.rejected == {"inconsistent": 0, "no_cycle": 1}
+
+
 def test_clouds_on_the_true_surface_within_the_depth_noise_bound(small_take):
     take = load_take(small_take)
     true = load_rig(small_take / "truth" / "cameras_true.toml", format="anipose")
