@@ -26,9 +26,9 @@ from .camera import Camera
 from .matching import PairMatches
 from .triangulation import depth_in_views, reprojection_px, triangulate
 
-AMBIGUITY_FACTOR = 2.0     # a rival this close in RMS reprojection competes with the best
-RMS_FLOOR_PX = 0.05        # below this, differences in RMS are matching noise
-MAX_COMPONENT_VIEWS = 12   # larger components are left rejected (their candidates multiply)
+AMBIGUITY_FACTOR = 2.0        # a rival this close in RMS reprojection competes with the best
+RMS_FLOOR_PX = 0.05           # below this, differences in RMS are matching noise
+MAX_COMPONENT_FEATURES = 12   # larger components are left rejected (their candidates multiply)
 
 
 def _candidates(components: list[np.ndarray], n_cam: int) -> tuple[np.ndarray, np.ndarray]:
@@ -36,7 +36,7 @@ def _candidates(components: list[np.ndarray], n_cam: int) -> tuple[np.ndarray, n
     ((m, 2) arrays of camera, feature); returns tracks (n, V) and the component of each."""
     rows, owner = [], []
     for c, comp in enumerate(components):
-        if len(comp) > MAX_COMPONENT_VIEWS:
+        if len(comp) > MAX_COMPONENT_FEATURES:
             continue
         per_cam = [comp[comp[:, 0] == v, 1].tolist() + [-1] for v in range(n_cam)]
         for choice in itertools.product(*per_cam):

@@ -41,9 +41,8 @@ def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int
     offsets = np.concatenate([[0], np.cumsum(n_features)]).astype(np.int64)
     n_nodes = int(offsets[-1])
     rejected = {"inconsistent": 0, "no_cycle": 0}
-    empty = Tracks(np.zeros((0, n_cam), dtype=np.int64), rejected)
     if n_nodes == 0 or not any(len(p) for p in pairs):
-        return empty
+        return Tracks(np.zeros((0, n_cam), dtype=np.int64), rejected)
     u = np.concatenate([offsets[p.i] + p.idx_i for p in pairs]).astype(np.int64)
     v = np.concatenate([offsets[p.j] + p.idx_j for p in pairs]).astype(np.int64)
     edge = np.unique(np.minimum(u, v) * n_nodes + np.maximum(u, v))   # one edge per matched pair of features
