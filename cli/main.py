@@ -775,7 +775,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="divide frames by the gain maps of `flatfield` (default: when the take has them)")
     rec.add_argument("--no-pose-correction", action="store_true", help="use the calibration's poses as they are")
     rec.add_argument("--redo-pose", action="store_true", help="compute the pose correction again")
-    rec.add_argument("--pose-frames", type=int, default=40, help="frame sets sampled for pose correction (default 40)")
+    rec.add_argument("--pose-frames", type=int, default=200,   # ReconstructConfig.pose_frames
+                     help="complete frame sets, spread over the flight, sampled for pose correction (default 200)")
     rec.add_argument("--pose-search-deg", type=float, default=1.0,
                      help="pose drift the pose-correction matching allows, degrees (default 1)")
     rec.add_argument("--max-triplets", type=int, default=100_000, help="triplets sampled for pose correction")

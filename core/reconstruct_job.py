@@ -59,7 +59,8 @@ class ReconstructConfig:
     options: ReconstructOptions = field(default_factory=ReconstructOptions)
     pose_correction: bool = True
     redo_pose: bool = False
-    pose_frames: int = 40              # complete frame sets sampled for pose correction
+    pose_frames: int = 200             # complete frame sets sampled for pose correction: the weak combination's
+                                       # 1-sigma shrinks as 1/sqrt(sets) (0.017 deg at 40 sets of 1280x800)
     pose_search_deg: float = 1.0       # drift the wide epipolar gate allows
     fit_weak: bool | None = None       # the least determined combination of angles: True fitted, False
                                        # held, None fitted when precise enough (see the module's notes)

@@ -631,3 +631,15 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     assert abs(weak["free_estimate_deg"] - truth_along) > abs(err @ d)   # the bias this removes
     assert np.abs(err - (err @ d) * d).max() < 0.01
     assert np.abs(err).max() < 0.03
+
+
+def test_command_line_defaults_are_the_configs():
+    """The CLI states its defaults without importing the core (fast --help): they must agree."""
+    from chutescope.cli.main import build_parser
+    from chutescope.core.reconstruct_job import ReconstructConfig
+
+    args = build_parser().parse_args(["reconstruct", "T"])
+    config = ReconstructConfig()
+    assert args.pose_frames == config.pose_frames
+    assert args.max_triplets == config.max_triplets
+    assert args.pose_search_deg == config.pose_search_deg
