@@ -24,7 +24,7 @@ from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
 from .track_resolution import resolve_inconsistent
 from .tracks import build_tracks
-from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, triangulate
+from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, rms_px, triangulate
 
 
 NOISE_MIN_TRIPLETS = 20   # fewer paper triplets than this measure no matching noise
@@ -100,11 +100,7 @@ def _cloud(X: np.ndarray, uv: np.ndarray, inten: np.ndarray, cams, camera_bits: 
            clean: CleanOptions, depth_range) -> tuple[Cloud, dict]:
     """Quality figures of triangulated points and the cleaning, counted by reason."""
     seen = np.all(np.isfinite(uv), axis=2)
-    err = reprojection_px(X, uv, cams)
-    with np.errstate(invalid="ignore"):
-        n_err = np.isfinite(err).sum(axis=1)
-        rms = np.sqrt(np.nansum(err ** 2, axis=1) / np.maximum(n_err, 1)) if len(X) else np.zeros(0)
-        rms[n_err < seen.sum(axis=1)] = np.inf   # a view the point does not project into
+    rms = rms_px(reprojection_px(X, uv, cams), seen)
     depth = depth_in_views(X, cams) if len(X) else np.zeros((0, len(cams)))
     angle = max_ray_angle_deg(X, seen, cams) if len(X) else np.zeros(0)
     lo, hi = clean.depth_range_m or depth_range

@@ -24,7 +24,7 @@ import numpy as np
 
 from .camera import Camera
 from .matching import PairMatches
-from .triangulation import depth_in_views, reprojection_px, triangulate
+from .triangulation import depth_in_views, reprojection_px, rms_px, triangulate
 
 AMBIGUITY_FACTOR = 2.0        # a rival this close in RMS reprojection competes with the best
 RMS_FLOOR_PX = 0.05           # below this, differences in RMS are matching noise
@@ -65,15 +65,6 @@ def _connected(F: np.ndarray, sides: list[PairMatches], n_features: list[int]) -
     return np.all(reach == seen, axis=1)
 
 
-def _rms(err: np.ndarray) -> np.ndarray:
-    """RMS over each row's finite errors; inf where a view has none (not triangulated)."""
-    n = np.isfinite(err).sum(axis=1)
-    out = np.full(len(err), np.inf)
-    ok = n > 0
-    out[ok] = np.sqrt(np.nansum(err[ok] ** 2, axis=1) / n[ok])
-    return out
-
-
 def resolve_inconsistent(components: list[np.ndarray], sides: list[PairMatches], features: list,
                          normalized: list[np.ndarray], cams: list[Camera], max_reproj_px: float) -> np.ndarray:
     """One track (feature index per camera, -1 = none) for each inconsistent component that a
@@ -93,9 +84,8 @@ def resolve_inconsistent(components: list[np.ndarray], sides: list[PairMatches],
         xn[s, v] = normalized[v][F[s, v]]
         uv[s, v] = features[v].xy[F[s, v]]
     X = triangulate(xn, cams)
-    err = reprojection_px(X, uv, cams)
     in_front = np.all(~seen | (depth_in_views(X, cams) > 0), axis=1)
-    rms = np.where((np.isfinite(err).sum(axis=1) == seen.sum(axis=1)) & in_front, _rms(err), np.inf)
+    rms = np.where(in_front, rms_px(reprojection_px(X, uv, cams), seen), np.inf)
     views = seen.sum(axis=1)
     # by component; within it the candidates within the limit first, most views first, then the best fit
     order = np.lexsort((rms, -views, rms > max_reproj_px, owner))
@@ -112,7 +102,7 @@ def resolve_inconsistent(components: list[np.ndarray], sides: list[PairMatches],
         if len(rivals):
             # a rival's point seen from the best track's views: elsewhere -> a second surface point
             seen_from_best = reprojection_px(X[rivals], np.broadcast_to(uv[best], (len(rivals), V, 2)).copy(), cams)
-            if np.any(_rms(seen_from_best) > max_reproj_px):
+            if np.any(rms_px(seen_from_best, np.isfinite(seen_from_best)) > max_reproj_px):
                 continue
         out.append(F[best])
     return np.array(out, dtype=np.int64).reshape(-1, V)

@@ -84,6 +84,16 @@ def reprojection_px(X: np.ndarray, uv: np.ndarray, cams: list[Camera]) -> np.nda
     return err
 
 
+def rms_px(err: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Per point, the RMS of its reprojection errors err (n, V) over the views `seen` (n, V); inf
+    where one of those views has no error (the point does not project into it) or none is seen."""
+    n = seen.sum(axis=1)
+    ok = np.all(np.isfinite(err) | ~seen, axis=1) & (n > 0)
+    out = np.full(len(err), np.inf)
+    out[ok] = np.sqrt(np.sum(np.where(seen[ok], err[ok], 0.0) ** 2, axis=1) / n[ok])
+    return out
+
+
 def depth_in_views(X: np.ndarray, cams: list[Camera]) -> np.ndarray:
     """(n, V) depth (z) of each point in each camera."""
     return np.stack([cam.world_to_camera(X)[:, 2] for cam in cams], axis=1)
