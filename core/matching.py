@@ -154,6 +154,7 @@ def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, 
 # nearer, the epipoles come into view and rectification stretches the image without bound
 RECTIFY_MIN_BASELINE_ANGLE_DEG = 45.0
 RECTIFY_CHUNK = 4_000_000   # candidate pairs expanded at once (memory)
+DESCRIPTOR_CHUNK = 500_000  # candidate pairs whose descriptors are gathered at once (2 x 256 MiB)
 
 
 def rectifying_rotations(ci: Camera, cj: Camera) -> tuple[np.ndarray, np.ndarray] | None:
@@ -240,12 +241,27 @@ def _candidates_rectified(ci: Camera, cj: Camera, rot: tuple[np.ndarray, np.ndar
         jj = order[lo[owner] + offset]
         x = rj[jj, 0]
         keep = (x >= x_lo[owner]) & (x <= x_hi[owner])
-        out_i.append(idx[owner[keep]])
-        out_j.append(jj[keep])
+        # the exact test per chunk: the band holds several times the pairs within the gate (memory);
+        # the chunks' owners ascend, so their sorted results concatenate sorted
+        ci_, cj_ = _within_gate(pix_j, a, b, idx[owner[keep]], jj[keep], gate)
+        out_i.append(ci_)
+        out_j.append(cj_)
         start = end
     ii = np.concatenate(out_i) if out_i else np.zeros(0, int)
     jj = np.concatenate(out_j) if out_j else np.zeros(0, int)
-    return _within_gate(pix_j, a, b, ii, jj, gate)
+    return ii, jj
+
+
+def _descriptor_distances(desc_i: np.ndarray, desc_j: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+    """Distances of the unit RootSIFT descriptors of the pairs (ii, jj), gathered in chunks:
+    a wide gate at 4K gives tens of millions of candidates, whose gathered descriptors at once
+    would take tens of GiB."""
+    dist = np.empty(len(ii), dtype=np.result_type(desc_i.dtype, desc_j.dtype))
+    for s in range(0, len(ii), DESCRIPTOR_CHUNK):
+        e = s + DESCRIPTOR_CHUNK
+        dot = np.einsum("ij,ij->i", desc_i[ii[s:e]], desc_j[jj[s:e]])
+        dist[s:e] = np.sqrt(np.maximum(2.0 - 2.0 * dot, 0.0))
+    return dist
 
 
 def _best_two(owner: np.ndarray, dist: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -291,9 +307,7 @@ def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.
     ii, jj = found if found is not None else _candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, options.piece_px)
     if len(ii) == 0:
         return empty
-    di = feat_i.descriptors[ii]
-    dj = feat_j.descriptors[jj]
-    dist = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("ij,ij->i", di, dj), 0.0))
+    dist = _descriptor_distances(feat_i.descriptors, feat_j.descriptors, ii, jj)
     best_i, d1_i, d2_i = _best_two(ii, dist, len(xn_i))
     best_j, d1_j, d2_j = _best_two(jj, dist, len(xn_j))
     pairs = best_i[best_i >= 0]

@@ -98,6 +98,34 @@ def test_rectified_candidate_search_finds_exactly_the_k_d_tree_search_pairs():
     assert m.rectifying_rotations(ci, ahead) is None
 
 
+def test_matching_in_small_chunks_gives_the_same_matches(monkeypatch):
+    # a wide gate at 4K gives tens of millions of candidates: the band sweep and the descriptor
+    # distances work through them in chunks, which must not change a single match
+    from types import SimpleNamespace
+
+    from chutescope.core import matching as m
+
+    rig, X = _canopy_points(3000, seed=8)
+    rng = np.random.default_rng(3)
+    ci, cj = rig[0], rig[1]
+    uv_j = np.vstack([cj.project(X) + rng.normal(0, 0.3, (3000, 2)),
+                      np.column_stack([rng.uniform(0, cj.width, 3000), rng.uniform(0, cj.height, 3000)])])
+    desc = rng.normal(size=(6000, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    noisy = desc[:3000] + rng.normal(0, 0.02, (3000, 128)).astype(np.float32)
+    feat_i = SimpleNamespace(descriptors=noisy / np.linalg.norm(noisy, axis=1, keepdims=True))
+    feat_j = SimpleNamespace(descriptors=desc)
+    xn_i, xn_j = normalized(ci, ci.project(X)), normalized(cj, uv_j)
+    opts = m.MatchOptions()
+    whole = m.match_pair(ci, cj, 0, 1, feat_i, feat_j, xn_i, xn_j, opts, gate_px=30.0)
+    assert len(whole) > 2500
+    monkeypatch.setattr(m, "RECTIFY_CHUNK", 5000)
+    monkeypatch.setattr(m, "DESCRIPTOR_CHUNK", 777)
+    chunked = m.match_pair(ci, cj, 0, 1, feat_i, feat_j, xn_i, xn_j, opts, gate_px=30.0)
+    for name in ("idx_i", "idx_j", "distance", "sampson_px", "ratio"):
+        assert np.array_equal(getattr(whole, name), getattr(chunked, name)), name
+
+
 def test_closing_matches_close_only_geometrically_consistent_similar_cycles():
     from types import SimpleNamespace
 
