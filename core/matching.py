@@ -131,8 +131,22 @@ def _within_gate(pix_j: np.ndarray, a: np.ndarray, b: np.ndarray, ii: np.ndarray
 def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, valid: np.ndarray,
                 gate: float, piece: float) -> tuple[np.ndarray, np.ndarray]:
     """All (feature of i, feature of j) pairs with j's feature within `gate` of i's segment:
-    k-d tree queries along the segment (any rig geometry)."""
-    idx = np.nonzero(valid)[0]
+    k-d tree queries along the segment (any rig geometry), KD_OWNER_CHUNK features of i at a
+    time (a wide gate's hit lists are Python lists: memory)."""
+    idx_all = np.nonzero(valid)[0]
+    out_i, out_j = [], []
+    for s in range(0, len(idx_all), KD_OWNER_CHUNK):   # ascending owners: the results concatenate sorted
+        ci_, cj_ = _candidates_of(pix_j, tree, a, b, idx_all[s: s + KD_OWNER_CHUNK], gate, piece)
+        out_i.append(ci_)
+        out_j.append(cj_)
+    if not out_i:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _candidates_of(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, idx: np.ndarray,
+                   gate: float, piece: float) -> tuple[np.ndarray, np.ndarray]:
+    """_candidates for the features idx of i."""
     seg = b[idx] - a[idx]
     length = np.linalg.norm(seg, axis=1)
     n_piece = np.maximum(1, np.ceil(length / piece)).astype(int)
@@ -155,6 +169,7 @@ def _candidates(pix_j: np.ndarray, tree: cKDTree, a: np.ndarray, b: np.ndarray, 
 RECTIFY_MIN_BASELINE_ANGLE_DEG = 45.0
 RECTIFY_CHUNK = 4_000_000   # candidate pairs expanded at once (memory)
 DESCRIPTOR_CHUNK = 500_000  # candidate pairs whose descriptors are gathered at once (2 x 256 MiB)
+KD_OWNER_CHUNK = 4096       # features of i whose k-d tree candidates are found at once
 
 
 def rectifying_rotations(ci: Camera, cj: Camera) -> tuple[np.ndarray, np.ndarray] | None:

@@ -103,6 +103,8 @@ def test_matching_in_small_chunks_gives_the_same_matches(monkeypatch):
     # distances work through them in chunks, which must not change a single match
     from types import SimpleNamespace
 
+    from scipy.spatial import cKDTree
+
     from chutescope.core import matching as m
 
     rig, X = _canopy_points(3000, seed=8)
@@ -119,8 +121,14 @@ def test_matching_in_small_chunks_gives_the_same_matches(monkeypatch):
     opts = m.MatchOptions()
     whole = m.match_pair(ci, cj, 0, 1, feat_i, feat_j, xn_i, xn_j, opts, gate_px=30.0)
     assert len(whole) > 2500
+    pix_j = cj.normalized_to_pixels(xn_j)
+    a, b, valid = m._segments(ci, cj, xn_i, opts.depth_range_m)
+    kd_whole = m._candidates(pix_j, cKDTree(pix_j), a, b, valid, 30.0, opts.piece_px)
     monkeypatch.setattr(m, "RECTIFY_CHUNK", 5000)
     monkeypatch.setattr(m, "DESCRIPTOR_CHUNK", 777)
+    monkeypatch.setattr(m, "KD_OWNER_CHUNK", 300)
+    kd_chunked = m._candidates(pix_j, cKDTree(pix_j), a, b, valid, 30.0, opts.piece_px)
+    assert len(kd_whole[0]) > 100_000 and all(np.array_equal(p, q) for p, q in zip(kd_whole, kd_chunked))
     chunked = m.match_pair(ci, cj, 0, 1, feat_i, feat_j, xn_i, xn_j, opts, gate_px=30.0)
     for name in ("idx_i", "idx_j", "distance", "sampson_px", "ratio"):
         assert np.array_equal(getattr(whole, name), getattr(chunked, name)), name
