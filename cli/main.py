@@ -238,6 +238,7 @@ def cmd_reconstruct(args) -> int:
                                pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
                                fit_weak=args.fit_weak_combination, pose_finest_octave=args.pose_finest_octave,
                                pose_suppress_lines=args.pose_suppress_lines,
+                               pose_coarse_to_fine=args.pose_coarse_to_fine,
                                max_triplets=args.max_triplets, flat_field=args.flat_field,
                                masks=_pairs(args.mask, "--mask"), redo=args.redo)
     if args.depth_range:
@@ -798,6 +799,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="pose correction finds its features after painting over thin dark lines (suspension "
                           "lines: they move against the fabric between cameras); off for footage without lines "
                           "in view, where it costs precision (default: on)")
+    rec.add_argument("--pose-coarse-to-fine", action=argparse.BooleanOptionalAction, default=True,
+                     help="pose correction matches only each camera's largest keypoints with the wide gate, "
+                          "corrects the frame set from them and matches every keypoint in that rig with a narrow "
+                          "gate: at 3840x2400 a third of the time, the same correction (default: on)")
     rec.add_argument("--redo", action="store_true", help="recompute frames that are already finished")
     rec.set_defaults(func=cmd_reconstruct)
 

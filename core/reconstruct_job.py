@@ -6,12 +6,13 @@ every frame set, written per frame under TAKE/analysis/clouds/ (see cloud_store)
 Stages (paper 001, Sec. IV.C):
 1. Pose correction, once per take (TAKE/analysis/pose_correction/): triplets of a sample of
    complete frame sets spread over the requested range, matched with an epipolar gate wide
-   enough for the in-flight drift (`pose_search_deg`), a random sample of up to
+   enough for the in-flight drift (`pose_search_deg`; coarse to fine by default,
+   `pose_coarse_to_fine`, core.pose_triplets), a random sample of up to
    `max_triplets` of them, and the rotations of cameras 2..N refined (core.pose_correction).
    The corrected rig is written beside its report and used by every frame; a later run reuses
    it unless asked to redo it or unless what it was computed from changed (the calibration,
    the matching options, masks, flat field, pose_frames, pose_search_deg, fit_weak,
-   finest_octave, suppress_lines, max_triplets, seed: the report's `inputs`;
+   finest_octave, suppress_lines, coarse_to_fine, max_triplets, seed: the report's `inputs`;
    `computed_again_because` names the change). By default only triplets whose keypoints all
    come from SIFT's finest octave take part (`pose_finest_octave`), found after painting over
    thin dark lines (`pose_suppress_lines`): the coarser keypoints, and keypoints that suspension
@@ -40,7 +41,8 @@ from .camera import Rig
 from .cloud_store import failed_frames, finished_frames, frame_file, read_frame_clouds, write_failure, \
     write_frame_clouds
 from .errors import InputError
-from .reconstruction import ReconstructOptions, frame_triplets, reconstruct_frame_set
+from .pose_triplets import frame_triplets
+from .reconstruction import ReconstructOptions, reconstruct_frame_set
 from .take import Take, load_take, write_atomic
 
 POSE_DIR = "pose_correction"
@@ -51,7 +53,7 @@ RUN_LOG = "reconstruct_run.json"
 # synthetic take it finds 96 % of the lines' pixels darker than 300 of 4095 DN, 3.5 % of the image
 POSE_THIN_LINE_CONTRAST = 0.055
 # pose-correction inputs added after reports were first stored, with the value they had before
-INPUTS_ADDED_OFF = {"finest_octave": False, "suppress_lines": False}
+INPUTS_ADDED_OFF = {"finest_octave": False, "suppress_lines": False, "coarse_to_fine": False}
 
 
 @dataclass
@@ -66,6 +68,7 @@ class ReconstructConfig:
                                        # held, None fitted when precise enough (see the module's notes)
     pose_finest_octave: bool = True    # pose triplets only from keypoints of SIFT's finest octave
     pose_suppress_lines: bool = True   # pose features on frames whose thin dark lines are painted over
+    pose_coarse_to_fine: bool = True   # pose matching: the wide gate for the largest keypoints only (core.pose_triplets)
     max_triplets: int = 100_000
     seed: int = 0
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
@@ -170,14 +173,15 @@ def _masks(config_masks: dict) -> dict | None:
 
 
 def pose_task(root: str, options: dict, gate_px_per_camera: list[float], flat_field: bool, masks: dict,
-              k: int) -> dict:
+              coarse_to_fine: bool, k: int) -> dict:
     take = _take(root)
     images, full, missing = _read_set(take, k, flat_field)
     if missing:
         raise InputError(f"frame set is incomplete ({', '.join(f'{n}: {m}' for n, m in missing.items())})", frame=k)
     rig = take.rig
     gate = float(max(gate_px_per_camera))
-    xn, finest, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks))
+    xn, finest, stats = frame_triplets(images, full, rig, ReconstructOptions.from_dict(options), gate, _masks(masks),
+                                       coarse_to_fine=coarse_to_fine)
     return {"frame": k, "xn": xn, "finest": finest, "stats": stats}
 
 
@@ -216,6 +220,7 @@ def _pose_inputs(take: Take, config: ReconstructConfig, options: dict, flat_fiel
             "pose_frames": int(config.pose_frames), "pose_search_deg": float(config.pose_search_deg),
             "fit_weak": config.fit_weak, "finest_octave": bool(config.pose_finest_octave),
             "suppress_lines": bool(config.pose_suppress_lines),
+            "coarse_to_fine": bool(config.pose_coarse_to_fine),
             "max_triplets": int(config.max_triplets), "seed": int(config.seed),
             "flat_field": bool(flat_field)}
 
@@ -256,7 +261,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     pick = [complete[int(i)] for i in np.unique(np.linspace(0, len(complete) - 1, n).round().astype(int))]
     gates = [math.tan(math.radians(config.pose_search_deg)) * max(c.fx, c.fy) + config.options.match.gate_px
              for c in take.rig]
-    task = functools.partial(pose_task, str(take.root), options, gates, flat_field, config.masks)
+    task = functools.partial(pose_task, str(take.root), options, gates, flat_field, config.masks,
+                             config.pose_coarse_to_fine)
     summary = run_frames(task, pick, workers=workers, scheduler=scheduler, progress=progress,
                          label="pose-correction frames")
     V = len(take.rig)
@@ -296,6 +302,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
                   weak_rule={True: "fit", False: "hold"}.get(config.fit_weak, "auto"),
                   fit_weak_max_std_deg=FIT_WEAK_MAX_STD_DEG, triplets_from=triplets_from,
                   finest_octave=config.pose_finest_octave, suppress_lines=config.pose_suppress_lines,
+                  coarse_to_fine=config.pose_coarse_to_fine,
+                  coarse_corrected_sets=sum(bool(res["stats"].get("coarse", {}).get("used")) for res in done),
                   thin_line_contrast=options["sift"].get("thin_line_contrast", 0.0),
                   triplets_all_octaves=len(xn), triplets_finest_octave=int(finest.sum()), flat_field=flat_field,
                   calibration=str(take.calibration), inputs=inputs)

@@ -20,7 +20,6 @@ from .cloud_accuracy import matching_noise_px
 from .cloud_store import Cloud, FrameClouds
 from .cycle_closing import closing_matches
 from .features import Features, SiftOptions, detect_sift
-from .sift_options import finest_octave_size_px
 from .matching import MatchOptions, PairMatches, match_pair, normalized
 from .track_resolution import resolve_inconsistent
 from .tracks import build_tracks
@@ -250,25 +249,3 @@ def finest_octave_tracks(tracks: np.ndarray, features: list[Features], limit_px:
         seen = tracks[:, v] >= 0
         fine[seen] &= f.size[tracks[seen, v]] < limit_px
     return fine
-
-
-def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float], rig: Rig,
-                   options: ReconstructOptions, gate_px: float, masks=None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Undistorted normalized coordinates (n, V, 2) of the cycle-consistent tracks of one
-    complete frame set, matched with a wide epipolar gate (the rig's poses are not trusted
-    yet): the input of pose correction; and the mask (n,) of the tracks whose keypoints all come
-    from SIFT's finest octave (coarser ones average the image over regions that straddle depth
-    edges, which biases the weakly determined combination of the angles)."""
-    ff = frame_features(images, full_scales, rig, options.sift, masks)
-    pairs = match_all_pairs(ff, rig, options.match, gate_px=gate_px)
-    tracks = build_tracks(pairs, [len(f) for f in ff.features])
-    F = tracks.features
-    finest = finest_octave_tracks(F, ff.features, finest_octave_size_px(options.sift))
-    xn = np.full((len(F), len(rig), 2), np.nan)
-    for v in range(len(rig)):
-        s = F[:, v] >= 0
-        xn[s, v] = ff.normalized[v][F[s, v]]
-    stats = {"n_features": {f.camera: len(f) for f in ff.features},
-             "n_matches": {f"{rig[p.i].name}-{rig[p.j].name}": len(p) for p in pairs},
-             "n_tracks": len(F), "n_tracks_finest_octave": int(finest.sum()), "tracks_rejected": tracks.rejected}
-    return xn, finest, stats

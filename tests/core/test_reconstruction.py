@@ -411,16 +411,110 @@ def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small
     old = dict(pose_frames=2, fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False)
     again = run(**old)
     assert again["computed_again_because"] == ["fit_weak"] and again["weak_rule"] == "hold"
+    assert again["coarse_to_fine"] and again["coarse_corrected_sets"] == 2
+    old["pose_coarse_to_fine"] = False
+    again = run(**old)
+    assert again["computed_again_because"] == ["coarse_to_fine"] and again["coarse_corrected_sets"] == 0
     # a report stored before these inputs existed was computed with them off: it is reused by a
     # run with them off, computed again by one with the defaults
     report_file = take_dir / "analysis" / "pose_correction" / "report.json"
     stored = json.loads(report_file.read_text())
-    for key in ("finest_octave", "suppress_lines"):
+    for key in ("finest_octave", "suppress_lines", "coarse_to_fine"):
         del stored["inputs"][key]
     report_file.write_text(json.dumps(stored))
     assert run(**old)["status"] == "reused"
-    assert run(pose_frames=2)["computed_again_because"] == ["finest_octave", "fit_weak", "options_sha",
-                                                            "suppress_lines"]
+    assert run(pose_frames=2)["computed_again_because"] == ["coarse_to_fine", "finest_octave", "fit_weak",
+                                                            "options_sha", "suppress_lines"]
+
+
+def _first_complete_set(root):
+    take = load_take(root)
+    k = next(k for k in range(take.time_base.n_sets) if np.all(take.time_base.frame_index[:, k] >= 0))
+    images, _ = take.read_frame_set(k, flat_field=False)
+    return take, images, {n: take.sources[n].full_scale for n in images}
+
+
+def _pose_matching(take):
+    import math
+
+    from chutescope.core.reconstruct_job import ReconstructConfig
+
+    config = ReconstructConfig()
+    options = ReconstructOptions.from_dict(config.pose_options_dict())
+    return options, math.tan(math.radians(config.pose_search_deg)) * max(c.fx for c in take.rig) + options.match.gate_px
+
+
+def test_pose_triplets_without_enough_coarse_tracks_are_matched_with_the_wide_gate(small_take):
+    # 640x400: about 55 tracks per frame set, fewer than a correction of the set needs
+    from chutescope.core.pose_triplets import frame_triplets
+
+    take, images, full = _first_complete_set(small_take)
+    options, wide = _pose_matching(take)
+    xn_w, finest_w, stats_w = frame_triplets(images, full, take.rig, options, wide, coarse_to_fine=False)
+    xn_c, finest_c, stats_c = frame_triplets(images, full, take.rig, options, wide)
+    assert stats_w["coarse"] == {"used": False, "reason": "off"} and stats_w["gate_px"] == wide
+    assert not stats_c["coarse"]["used"] and "triplets were found" in stats_c["coarse"]["reason"]
+    assert stats_c["gate_px"] == wide and len(xn_w) > 0
+    np.testing.assert_array_equal(xn_c, xn_w)
+    np.testing.assert_array_equal(finest_c, finest_w)
+
+
+def test_a_coarse_rig_needs_every_camera_in_its_tracks():
+    # exact projections of canopy points, alike in every camera, the rig drifted 0.3 deg: the
+    # coarse pass corrects the set; with one camera in only 10 of the tracks it gives no rig
+    from chutescope.core.features import Features
+    from chutescope.core.pose_triplets import coarse_rig
+    from chutescope.core.reconstruction import FrameFeatures
+
+    rig, X = _canopy_points(400, seed=11)
+    rng = np.random.default_rng(5)
+    desc = rng.normal(size=(400, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    feats = [Features(c.name, c.project(X), desc, np.full(400, 4.0, np.float32), np.zeros(400, np.float32))
+             for c in rig]
+    drifted = _drifted(rig, [(0.3, -0.2, 0.1), (-0.2, 0.3, -0.1)])
+    options = ReconstructOptions()
+    ff = FrameFeatures(feats, [normalized(c, f.xy) for c, f in zip(rig, feats)])
+    set_rig, info = coarse_rig(ff, drifted, options, gate_px=30.0)
+    assert info["used"] and info["tracks"] > 300 and info["rms_after_px"] < 0.05 < 1 < info["rms_before_px"]
+    for cam, fixed in zip(list(rig)[1:], list(set_rig)[1:]):
+        assert np.degrees(np.arccos(np.clip((np.trace(cam.R @ fixed.R.T) - 1) / 2, -1, 1))) < 0.05
+    few = [f if k < 2 else f.subset(np.arange(10)) for k, f in enumerate(feats)]
+    ff_few = FrameFeatures(few, [normalized(c, f.xy) for c, f in zip(rig, few)])
+    set_rig, info = coarse_rig(ff_few, drifted, options, gate_px=30.0)
+    assert set_rig is None and not info["used"] and info["tracks_per_camera"]["cam3"] <= 10
+    assert "fewer than 30" in info["reason"]
+
+
+def test_pose_triplets_coarse_to_fine_find_the_wide_gates_tracks_with_a_narrow_gate(tmp_path):
+    # 1280x800: the largest keypoints, matched with the wide gate, correct the frame set's
+    # rotations enough that every keypoint can be matched with a narrow gate
+    import math
+
+    from chutescope.core.matching import sampson_px
+    from chutescope.core.pose_triplets import POSE_FINE_MARGIN_DEG, coarse_rig, frame_triplets
+    from chutescope.core.reconstruction import frame_features
+
+    root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=1, drops_per_camera=0,
+                            flat_cards=1).parent
+    take, images, full = _first_complete_set(root)
+    true_rig = load_rig(root / "truth" / "cameras_true.toml")
+    options, wide = _pose_matching(take)
+    xn_w, finest_w, stats_w = frame_triplets(images, full, take.rig, options, wide, coarse_to_fine=False)
+    xn_c, finest_c, stats_c = frame_triplets(images, full, take.rig, options, wide)
+    assert stats_c["coarse"]["used"] and stats_c["coarse"]["rms_after_px"] < stats_c["coarse"]["rms_before_px"] / 3
+    narrow = options.match.gate_px + math.tan(math.radians(POSE_FINE_MARGIN_DEG)) * max(c.fx for c in take.rig)
+    assert stats_c["gate_px"] == pytest.approx(narrow) and narrow < wide / 5
+    assert finest_c.sum() >= 0.9 * finest_w.sum() > 50 and len(xn_c) >= 0.9 * len(xn_w)
+    # the drift (0.1-0.4 deg per axis) is 2-8 px off the calibration's epipolar lines here: the
+    # narrow gate holds the true matches because the set's coarse rig has removed that part
+    ff = frame_features(images, full, take.rig, options.sift)
+    set_rig, info = coarse_rig(ff, take.rig, options, wide)
+    assert info["used"] and info["tracks"] >= 60
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        assert np.median(sampson_px(true_rig[i], true_rig[j], xn_c[:, i], xn_c[:, j])) < 0.5
+        assert np.median(sampson_px(set_rig[i], set_rig[j], xn_c[:, i], xn_c[:, j])) < 0.5
+        assert np.median(sampson_px(take.rig[i], take.rig[j], xn_c[:, i], xn_c[:, j])) > 1.5
 
 
 def test_pose_options_paint_lines_over_for_the_pose_features_only():
@@ -627,7 +721,8 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
 
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=40, drops_per_camera=0).parent
     compute_flat_fields(load_take(root))
-    held_config = ReconstructConfig(fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False)
+    held_config = ReconstructConfig(fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False,
+                                    pose_coarse_to_fine=False)
     result = run_reconstruction(root, workers=2, config=held_config)
     report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["flat_field"]
@@ -648,12 +743,12 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
 
     # the defaults: fitted from finest-octave keypoints found after painting over the suspension
     # lines, the weak combination comes out unbiased within its 1-sigma (0.017 deg here: the
-    # per-axis error is 0.021 deg on this take, 0.011 deg on the same take without the flat field);
+    # per-axis error is 0.019 deg on this take, 0.021 deg matched with the wide gate at once);
     # fitted from every keypoint it was 9 sigma off (the free estimate printed above)
     result = run_reconstruction(root, workers=2, config=ReconstructConfig())
     report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
-    assert result["pose_correction"]["computed_again_because"] == ["finest_octave", "fit_weak", "options_sha",
-                                                                   "suppress_lines"]
+    assert result["pose_correction"]["computed_again_because"] == ["coarse_to_fine", "finest_octave", "fit_weak",
+                                                                   "options_sha", "suppress_lines"]
     err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
                     for a in ("pitch", "yaw", "roll")])
     fitted = report["weakest_combination"]
@@ -679,3 +774,6 @@ def test_command_line_defaults_are_the_configs():
     assert args.pose_frames == config.pose_frames
     assert args.max_triplets == config.max_triplets
     assert args.pose_search_deg == config.pose_search_deg
+    assert args.pose_finest_octave == config.pose_finest_octave
+    assert args.pose_suppress_lines == config.pose_suppress_lines
+    assert args.pose_coarse_to_fine == config.pose_coarse_to_fine
