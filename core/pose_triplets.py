@@ -20,10 +20,11 @@ import numpy as np
 
 from .camera import Rig
 from .errors import InputError
+from .pose_correction import correct_poses
 from .reconstruction import FrameFeatures, ReconstructOptions, finest_octave_tracks, frame_features, \
     match_all_pairs
 from .sift_options import finest_octave_size_px
-from .tracks import build_tracks
+from .tracks import build_tracks, track_values
 
 POSE_COARSE_FEATURES = 1500    # largest keypoints per camera in the coarse pass
 # the fine gate's margin over the clouds' gate: room for the coarse correction's error off the
@@ -33,21 +34,9 @@ POSE_FINE_MARGIN_DEG = 0.1
 POSE_COARSE_MIN_TRACKS_PER_CAMERA = 30   # coarse tracks (3+ views) every camera must see for a correction
 
 
-def track_coordinates(F: np.ndarray, ff: FrameFeatures) -> np.ndarray:
-    """(n, V, 2) undistorted normalized coordinates of tracks F (n, V) of feature indices, NaN
-    where a view does not see the track."""
-    xn = np.full((len(F), len(ff.features), 2), np.nan)
-    for v in range(len(ff.features)):
-        s = F[:, v] >= 0
-        xn[s, v] = ff.normalized[v][F[s, v]]
-    return xn
-
-
 def coarse_rig(ff: FrameFeatures, rig: Rig, options: ReconstructOptions, gate_px: float) -> tuple[Rig | None, dict]:
     """The frame set's rig corrected from the tracks of its largest keypoints, matched with the
     wide gate; None when they are too few. Also the figures of the step."""
-    from .pose_correction import correct_poses
-
     keep = []
     for f, x in zip(ff.features, ff.normalized):
         ok = np.flatnonzero(np.all(np.isfinite(x), axis=1))   # (where undistortion fails: no match anyway)
@@ -61,7 +50,7 @@ def coarse_rig(ff: FrameFeatures, rig: Rig, options: ReconstructOptions, gate_px
         return None, dict(figures, used=False, reason=f"a camera sees fewer than {POSE_COARSE_MIN_TRACKS_PER_CAMERA} "
                                                       "of the coarse tracks")
     try:
-        pc = correct_poses(track_coordinates(F, sub), rig)
+        pc = correct_poses(track_values(F, sub.normalized), rig)
     except InputError as e:
         return None, dict(figures, used=False, reason=str(e))
     figures.update(rms_before_px=pc.rms_before_px, rms_after_px=pc.rms_after_px)
@@ -99,4 +88,4 @@ def frame_triplets(images: dict[str, np.ndarray], full_scales: dict[str, float],
              "n_matches": {f"{rig[p.i].name}-{rig[p.j].name}": len(p) for p in pairs},
              "n_tracks": len(F), "n_tracks_finest_octave": int(finest.sum()), "tracks_rejected": tracks.rejected,
              "gate_px": float(gate), "coarse": coarse}
-    return track_coordinates(F, ff), finest, stats
+    return track_values(F, ff.normalized), finest, stats

@@ -22,7 +22,7 @@ from .cycle_closing import closing_matches
 from .features import Features, SiftOptions, detect_sift
 from .matching import MatchOptions, PairMatches, match_pair, normalized
 from .track_resolution import resolve_inconsistent
-from .tracks import build_tracks
+from .tracks import build_tracks, track_values
 from .triangulation import depth_in_views, max_ray_angle_deg, reprojection_px, rms_px, triangulate
 
 
@@ -182,13 +182,11 @@ def reconstruct_frame_set(images: dict[str, np.ndarray], full_scales: dict[str, 
     if tracks is not None and len(tracks):
         F = tracks.features
         seen = F >= 0
-        uv_t = np.full((len(F), V, 2), np.nan)
-        xn_t = np.full((len(F), V, 2), np.nan)
+        uv_t = track_values(F, [f.xy for f in ff.features])
+        xn_t = track_values(F, ff.normalized)
         inten_t = np.zeros(len(F))
         for v in range(V):
             s = seen[:, v]
-            uv_t[s, v] = ff.features[v].xy[F[s, v]]
-            xn_t[s, v] = ff.normalized[v][F[s, v]]
             inten_t[s] += ff.features[v].intensity[F[s, v]]
         inten_t /= seen.sum(axis=1)
         bits_t = (seen * (1 << np.array(present, dtype=np.int64))[None, :]).sum(axis=1).astype(np.uint32)

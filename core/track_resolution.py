@@ -24,6 +24,7 @@ import numpy as np
 
 from .camera import Camera
 from .matching import PairMatches
+from .tracks import track_values
 from .triangulation import depth_in_views, reprojection_px, rms_px, triangulate
 
 AMBIGUITY_FACTOR = 2.0        # a rival this close in RMS reprojection competes with the best
@@ -77,12 +78,8 @@ def resolve_inconsistent(components: list[np.ndarray], sides: list[PairMatches],
     if len(F) == 0:
         return np.zeros((0, V), dtype=np.int64)
     seen = F >= 0
-    xn = np.full((len(F), V, 2), np.nan)
-    uv = np.full((len(F), V, 2), np.nan)
-    for v in range(V):
-        s = seen[:, v]
-        xn[s, v] = normalized[v][F[s, v]]
-        uv[s, v] = features[v].xy[F[s, v]]
+    xn = track_values(F, normalized)
+    uv = track_values(F, [f.xy for f in features])
     X = triangulate(xn, cams)
     in_front = np.all(~seen | (depth_in_views(X, cams) > 0), axis=1)
     rms = np.where(in_front, rms_px(reprojection_px(X, uv, cams), seen), np.inf)

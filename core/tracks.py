@@ -36,6 +36,16 @@ class Tracks:
         return (self.features >= 0).sum(axis=1)
 
 
+def track_values(F: np.ndarray, per_view: list[np.ndarray]) -> np.ndarray:
+    """(n, V, d): per_view[v] (m_v, d), one row per feature of camera v, at the tracks' features
+    F (n, V) of feature indices; NaN where a view does not see the track."""
+    out = np.full((len(F), len(per_view), per_view[0].shape[1]), np.nan)
+    for v, values in enumerate(per_view):
+        s = F[:, v] >= 0
+        out[s, v] = values[F[s, v]]
+    return out
+
+
 def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int = 3) -> Tracks:
     n_cam = len(n_features)
     offsets = np.concatenate([[0], np.cumsum(n_features)]).astype(np.int64)
