@@ -400,10 +400,10 @@ def overlay_unavailable(context) -> str | None:
         return reason
     state = context.scene.chutescope_fea
     take = scene_take(context.scene)
-    clouds = take.analysis_dir / "clouds"
+    clouds = take.paths.clouds
     if not (clouds.is_dir() and finished_frames(clouds)):
         return "The take has no point clouds: Reconstruct first"
-    if state.align != "none" and not (take.analysis_dir / "tracks" / "vent.csv").is_file():
+    if state.align != "none" and not (take.paths.tracks / "vent.csv").is_file():
         return "No vent track (needed to align): Track Vent first, or Align None"
     if not state.mesh_path.strip():
         return "Choose the FEA mesh (file, folder of steps or .pvd)"

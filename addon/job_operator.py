@@ -55,27 +55,23 @@ def job_failed(operator, state, job, action: str, cancelled: str = "Cancelled") 
 
 
 class JobProgress:
-    """The status line of a job's progress, whatever the job passes its callback: (done, total)
-    or a message, with the rate and the time left once two counts are known."""
+    """The status line of a job's progress (core.jobs' one shape: done, total, and the stage and
+    frame set as keywords), with the rate and the time left once two counts are known."""
 
     def __init__(self):
         self.text = ""
         self.done = self.total = None
-        self.frames_done = 0      # batches of frames reported without a total
+        self.failed = 0
         self._first = None        # (time, done) of the first count: the rate excludes start-up
 
-    def __call__(self, *args, **kwargs):
-        numbers = [a for a in args if isinstance(a, (int, float)) and not isinstance(a, bool)]
-        words = [a for a in args if isinstance(a, str)] + [str(v) for v in kwargs.values() if isinstance(v, str)]
-        if len(numbers) >= 2:
-            self._count(int(numbers[0]), int(numbers[1]))
-        elif len(numbers) == 1 and not kwargs:   # a batch of n more frames done, total unknown
-            self.frames_done += int(numbers[0])
-            self.text = f"{self.frames_done} frames done"
-        elif isinstance(kwargs.get("done"), int) and isinstance(kwargs.get("total"), int):
-            self._count(kwargs["done"], kwargs["total"])
-        if words:
-            self.text = (self._count_text() + " " if self.done is not None else "") + words[0]
+    def __call__(self, done: int, total: int, *, stage: str | None = None, frame: int | None = None,
+                 failed: bool = False):
+        self.failed += bool(failed)
+        self._count(int(done), int(total))
+        if self.failed:
+            self.text += f", {self.failed} failed"
+        if stage:
+            self.text += f" ({stage})"
 
     def _count(self, done: int, total: int) -> None:
         # a new stage (another total, or the count going back) starts its own rate

@@ -34,6 +34,7 @@ from ..core.errors import InputError
 from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, attribute_output, colour_points_and_output, geometry_node_group,
                              frame_points, group_input, indexed_value, input_identifiers,
                              named_attribute)
+from ..core.take_paths import TakePaths
 
 SCENE_FRAME_OFFSET = 0  # scene frame of take frame set 0 (scene_builder.build_take_scene: frame_start = 0)
 NODE_GROUP_NAME = "ChuteScope Animated Cloud"
@@ -309,7 +310,7 @@ def import_take_clouds(take_root: str | Path, kinds: Iterable[str] = KINDS, fram
     for kind in kinds:
         if kind not in KINDS:
             raise InputError(f"unknown cloud kind {kind!r} (kinds: {', '.join(KINDS)})")
-    clouds_dir = take_root / "analysis" / "clouds"
+    clouds_dir = TakePaths.of(take_root).clouds
     available = finished_frames(clouds_dir)
     if frames is not None:
         wanted = {int(f) for f in frames}

@@ -230,7 +230,7 @@ def read_product_csv(path: str | Path, columns: list[str], *, name: str = "", ha
 
 
 def products_folder(take) -> Path:
-    return take.analysis_dir / "products"
+    return take.paths.products
 
 
 def read_products(folder: str | Path) -> tuple[dict[str, ProductTable], list[str]]:

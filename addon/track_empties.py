@@ -27,10 +27,6 @@ KIND_RAW, KIND_SMOOTH = "raw", "smooth"
 NO_ROW = -1  # status code of a frame the track file has no row for
 
 
-def tracks_dir(take) -> Path:
-    return take.analysis_dir / "tracks"
-
-
 def _take_collection(scene, take) -> bpy.types.Collection:
     name = COLLECTION_PREFIX + take.name
     coll = bpy.data.collections.get(name)
@@ -157,7 +153,7 @@ def safe_file_stem(name: str) -> str:
 
 
 def hand_track_file(take, name: str) -> Path:
-    return tracks_dir(take) / f"hand_{safe_file_stem(name)}.csv"
+    return take.paths.tracks / f"hand_{safe_file_stem(name)}.csv"
 
 
 def _time_base_view_status(take, rig) -> np.ndarray:

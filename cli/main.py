@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..core.errors import ChuteScopeError, InputError
+from ..core.take_paths import TakePaths
 
 
 def _pairs(values: list[str] | None, option: str, convert=str) -> dict:
@@ -232,9 +233,12 @@ def _depth_range(text: str) -> tuple[float, float]:
 
 def cmd_reconstruct(args) -> int:
     from ..core.frame_runner import ConsoleProgress
-    from ..core.reconstruct_job import ReconstructConfig, run_reconstruction
+    from ..core.jobs import run_job
+    from ..core.reconstruct_job import ReconstructConfig
+    from ..core.take import load_take
 
-    config = ReconstructConfig(pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
+    config = ReconstructConfig(frames=args.frames, workers=args.workers, scheduler=args.scheduler,
+                               pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
                                pose_frames=args.pose_frames, pose_search_deg=args.pose_search_deg,
                                fit_weak=args.fit_weak_combination, pose_finest_octave=args.pose_finest_octave,
                                pose_suppress_lines=args.pose_suppress_lines,
@@ -247,8 +251,7 @@ def cmd_reconstruct(args) -> int:
     if args.max_features is not None:
         config.options.sift.max_features = args.max_features
     with ConsoleProgress("reconstruct") as progress:
-        result = run_reconstruction(args.take, frames=args.frames, workers=args.workers, scheduler=args.scheduler,
-                                    config=config, progress=progress)
+        result = run_job("reconstruct", load_take(args.take), config, progress)
     pose = result["pose_correction"]
     if pose.get("status") in ("computed", "reused"):
         finest = pose.get("triplets_from", "finest octave" if pose.get("finest_octave") else "") == "finest octave"
@@ -279,24 +282,14 @@ def cmd_reconstruct(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from ..core.ply_export import export_clouds
-    from ..core.reconstruct_job import clouds_dir
+    from ..core.jobs import run_job
+    from ..core.reconstruct_job import parse_frames
     from ..core.take import load_take
 
     take = load_take(args.take)
-    src = clouds_dir(take)
-    if not any(src.glob("frame_*.npz")):
-        raise InputError("the take has no reconstructed clouds", path=src, fix="run `bin/chutescope reconstruct TAKE` first")
-    frames = None
-    if args.frames:
-        from ..core.cloud_store import finished_frames
-        from ..core.reconstruct_job import parse_frames
-
-        wanted = set(parse_frames(args.frames, take.time_base.n_sets))
-        frames = [k for k in finished_frames(src) if k in wanted]
-    written = export_clouds(src, args.clouds, frames=frames, world_frame=f"camera 1 ({take.camera_names[0]}) of "
-                            f"{take.calibration.name}, metres")
-    print(f"wrote {len(written)} PLY files to {args.clouds}")
+    frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
+    s = run_job("export", take, {"out_dir": args.clouds, "frames": frames})
+    print(f"wrote {len(s['files'])} PLY files to {args.clouds}")
     return 0
 
 
@@ -311,13 +304,7 @@ def _point(text: str, option: str, n: int) -> list[float]:
     return values
 
 
-def _system_products(take, args) -> None:
-    from ..core.system_products_job import SystemProductsConfig, run_system_products
-
-    config = SystemProductsConfig(window_s=args.derivative_window,
-                                  wind=_point(args.wind, "--wind", 2) if args.wind else None,
-                                  wind_profile=args.wind_profile)
-    s = run_system_products(take, config)
+def _print_system_products(s: dict) -> None:
     print(f"system: {s['frames_ok']} of {s['frame_sets']} frame sets with canopy and payload; wind "
           f"{s['wind']['ve_mps']:+.2f} E {s['wind']['vn_mps']:+.2f} N m/s ({s['wind']['source']})")
     for name, f in s["swing_frequency"].items():
@@ -336,34 +323,19 @@ def _system_products(take, args) -> None:
 
 
 def cmd_products(args) -> int:
+    from dataclasses import asdict
+
     from ..core.frame_runner import ConsoleProgress
-    from ..core.products_job import ProductsConfig, run_products
+    from ..core.jobs import run_job
+    from ..core.products_job import ProductsConfig
     from ..core.reconstruct_job import parse_frames
-    from ..core.system_products_job import has_system_tracks
     from ..core.take import load_take
 
     take = load_take(args.take)
-    # paper 000's systems: the ground cameras' canopy/payload tracks, the payload camera's track
-    other_products = False
-    if has_system_tracks(take):
-        _system_products(take, args)
-        other_products = True
-    relative = take.analysis_dir / "tracks" / "canopy_relative.csv"
-    if relative.is_file():
-        from ..core.system_plots import plot_canopy_relative
-
-        print(f"wrote {plot_canopy_relative(relative, take.analysis_dir / 'products')[0]}")
-        other_products = True
-    if other_products and not (take.analysis_dir / "clouds").is_dir():   # no canopy clouds to measure
-        if not args.no_report:
-            from ..core.report import write_report
-
-            print(f"wrote {write_report(take.root, make_plots=False)}")
-        return 0
     window = None
     if args.profile_window:
         window = _point(args.profile_window.replace(":", ","), "--profile-window", 2)
-    config = ProductsConfig(
+    canopy = ProductsConfig(
         frames=parse_frames(args.frames, take.time_base.n_sets) if args.frames else None,
         pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None,
         series=_pairs(args.series, "--series"), reference_profile=args.reference_profile,
@@ -373,8 +345,23 @@ def cmd_products(args) -> int:
         cpd_span=args.cpd_span,
         area_smooth_window_s=args.area_smooth_window, silhouette=not args.no_silhouette,
         silhouette_window_s=args.silhouette_window, report=not args.no_report)
+    system = {"window_s": args.derivative_window, "wind": _point(args.wind, "--wind", 2) if args.wind else None,
+              "wind_profile": args.wind_profile}
     with ConsoleProgress("products", unit="step") as progress:
-        s = run_products(take, config, progress=progress)
+        out = run_job("products", take, {"canopy": asdict(canopy), "system": system}, progress)
+    if out["system"]:
+        _print_system_products(out["system"])
+    if out["canopy_relative"]:
+        print(f"wrote {out['canopy_relative']['plots'][0]}")
+    if out["canopy"] is None:
+        if out["report"]:
+            print(f"wrote {out['report']}")
+        return 0
+    _print_canopy_products(out["canopy"])
+    return 0
+
+
+def _print_canopy_products(s: dict) -> None:
     p = s["products"]
     a = p["area"]
     print(f"area: {a['frames_ok']} of {len(s['frames'])} frame sets, "
@@ -415,7 +402,6 @@ def cmd_products(args) -> int:
         if sk.get("n"):
             print(f"  skirt diameter: RMS error {sk['diameter_rms_error_m']:.3f} m (mean {sk['diameter_mean_error_m']:+.3f})")
     print(f"wrote {Path(s['products']['area']['file']).parent}" + (f" and {s['report']}" if s.get("report") else ""))
-    return 0
 
 
 def _pool_arg(text: str):
@@ -431,16 +417,15 @@ def _pool_arg(text: str):
 
 
 def cmd_fea(args) -> int:
-    from ..core.fea_job import run_fea
+    from ..core.jobs import run_job
     from ..core.reconstruct_job import parse_frames
     from ..core.take import load_take
 
     take = load_take(args.take)
     frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
-    s = run_fea(take.file.parent, args.mesh, units=args.units, align=args.align, frames=frames,
-                pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None, pool=args.pool, axial=args.axial,
-                fit_scale=args.fit_scale,
-                align_kind=args.align_points)
+    s = run_job("fea", take, {"mesh": args.mesh, "units": args.units, "align": args.align, "frames": frames,
+                              "pivot": _point(args.pivot, "--pivot", 3) if args.pivot else None, "pool": args.pool,
+                              "axial": args.axial, "fit_scale": args.fit_scale, "align_kind": args.align_points})
     w = s["window"]
     print(f"FEA {Path(args.mesh).name} ({args.units}), align {args.align}: {len(s['frames'])} frame sets"
           + (f", {len(s['failed'])} failed" if s["failed"] else ""))
@@ -476,12 +461,13 @@ def _track_target(text: str) -> str:
 
 def _cmd_track_system(args) -> int:
     from ..core.frame_runner import ConsoleProgress
-    from ..core.system_track_job import SystemTrackConfig, run_system_tracking
+    from ..core.jobs import run_job
+    from ..core.take import load_take
 
-    config = SystemTrackConfig(middle=args.start, max_reproj_px=args.max_reproj_px or 3.0,
-                               smooth_window_s=args.smooth_window or 1.0, outlier_filter=not args.no_outlier_filter)
+    config = {"middle": args.start, "max_reproj_px": args.max_reproj_px or 3.0,
+              "smooth_window_s": args.smooth_window or 1.0, "outlier_filter": not args.no_outlier_filter}
     with ConsoleProgress("score cameras", unit="frame") as progress:
-        s = run_system_tracking(args.take, config=config, progress=progress)
+        s = run_job("track-system", load_take(args.take), config, progress)
     for body, b in s["bodies"].items():
         sig = b["expected_sigma_m"]
         print(f"{body}: {b['frames_ok']} of {s['frame_sets']} frame sets triangulated, pooled reprojection "
@@ -503,17 +489,19 @@ def _cmd_track_system(args) -> int:
                   f"(geometry explains {e['east']:.3f}/{e['north']:.3f}/{e['up']:.3f} m) over {b['frames']} sets")
     for name in s.get("never_classified", []):
         print(f"  note: {name} never found two bodies it could classify as canopy and payload")
-    print(f"wrote {Path(s['take']) / 'analysis' / 'tracks'}: canopy.csv, payload.csv, their _2d.csv, "
+    print(f"wrote {TakePaths.of(s['take']).tracks}: canopy.csv, payload.csv, their _2d.csv, "
           "system_summary.json")
     return 1 if s["status"] == "failed" else 0
 
 
 def _cmd_track_relative(args) -> int:
-    from ..core.canopy_relative_job import run_canopy_relative
     from ..core.frame_runner import ConsoleProgress
+    from ..core.jobs import run_job
+    from ..core.take import load_take
 
     with ConsoleProgress("canopy-relative", unit="set") as progress:
-        s = run_canopy_relative(args.take, trailing_distance_m=args.trailing_distance, progress=progress)
+        s = run_job("track-canopy-relative", load_take(args.take), {"trailing_distance_m": args.trailing_distance},
+                    progress)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(s.get("counts", {}).items()))
     print(f"canopy-relative: {counts}; {s['seconds_per_frame'] * 1000:.0f} ms per frame; twist "
           f"{s.get('twist_convention', '')}")
@@ -538,16 +526,18 @@ def cmd_track(args) -> int:
     if args.target == "canopy-relative":
         return _cmd_track_relative(args)
     from ..core.frame_runner import ConsoleProgress
-    from ..core.track_job import TrackConfig, run_tracking
+    from ..core.jobs import run_job
+    from ..core.take import load_take
+    from ..core.track_job import TrackConfig
 
     hints = {name: _point(v, "--hint", 2) for name, v in _pairs(args.hint, "--hint").items()}
-    config = TrackConfig(vent_radius_px=args.vent_radius_px, vent_diameter_m=args.vent_diameter, range_m=args.range,
+    config = TrackConfig(start=args.start, vent_radius_px=args.vent_radius_px, vent_diameter_m=args.vent_diameter, range_m=args.range,
                          hints=hints, min_score=args.min_score, max_reproj_px=args.max_reproj_px or 1.0,
                          flat_field=args.flat_field, rig=args.rig, pose="off" if args.no_pose_correction else "auto",
                          smooth_window_s=args.smooth_window,
                          pivot=_point(args.pivot, "--pivot", 3) if args.pivot else None)
     with ConsoleProgress(f"track {args.target}", unit="set") as progress:
-        s = run_tracking(args.take, target=args.target, start=args.start, config=config, progress=progress)
+        s = run_job("track-vent", load_take(args.take), config, progress)
     print(f"{args.target}: {s['frames_ok']} of {s['frame_sets']} frame sets triangulated "
           f"({100 * s['frames_rejected_fraction']:.1f} % rejected), start {s['start_frame']}, "
           f"median reprojection {s['median_reproj_px'] or float('nan'):.3f} px, {s['seconds']:.1f} s")

@@ -72,7 +72,7 @@ def prepare_aligned_footage(take: Take, out_dir: str | Path | None = None) -> di
     import cv2
 
     tb = take.time_base
-    out_root = Path(out_dir) if out_dir else take.analysis_dir / "blender" / "footage"
+    out_root = Path(out_dir) if out_dir else take.paths.blender / "footage"
     result = {}
     for c, name in enumerate(tb.camera_names):
         src = take.sources[name]

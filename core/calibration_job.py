@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from .boards.spec import Board, load_board
 from .calibration import CalibrationResult, Observation, calibrate_rig
 from .errors import InputError
+from .options import check_option_keys
 from .frame_runner import process_pool
 from .frames import open_source
 from .rotation import rodrigues_from_rotation
@@ -50,28 +52,29 @@ def detect_in_sources(board: Board, sources: dict[str, str], every: int = 1, wor
         chunks += [(name, path, idx[i:i + size]) for i in range(0, len(idx), size)]
     result = {name: {} for name in sources}
     workers = workers or os.cpu_count() or 1
+    total = sum(len(idx) for _, _, idx in chunks)
+
+    def collect(name, rows):
+        for i, ids, pts, reason in rows:
+            result[name][i] = (ids, pts, reason)
+        if progress:
+            progress(sum(len(r) for r in result.values()), total, stage="board detection")
+
     if workers == 1:
         done = (_detect_chunk(board, p, n, idx) for n, p, idx in chunks)
         for (name, _, _), rows in zip(chunks, done):
-            _collect(result[name], rows, progress)
+            collect(name, rows)
         return result
     with process_pool(workers) as pool:
         futures = [(name, pool.submit(_detect_chunk, board, path, name, idx)) for name, path, idx in chunks]
         try:
             for name, fut in futures:
-                _collect(result[name], fut.result(), progress)
+                collect(name, fut.result())
         except BaseException:   # cancelled (or a chunk failed): do not wait for the chunks not started
             for _, fut in futures:
                 fut.cancel()
             raise
     return result
-
-
-def _collect(target: dict, rows, progress):
-    for i, ids, pts, reason in rows:
-        target[i] = (ids, pts, reason)
-    if progress:
-        progress(len(rows))
 
 
 def pair_frames(names: list[str], counts: list[int], timestamps: dict[str, str] | None = None,
@@ -172,3 +175,29 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
             shutil.rmtree(dst)
         os.replace(src, dst)
     return result
+
+
+@dataclass
+class Config:
+    """The job catalogue's options (core.jobs): the take's [calibration_footage], written to
+    take.paths.calibration."""
+    model: str = "k1k2p1p2k3"
+    every: int = 1
+    workers: int | None = None
+    export: tuple = ()
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Config":
+        return cls(**check_option_keys(cls, d, "calibration"))
+
+
+def run(take, config: Config | None = None, progress=None) -> CalibrationResult:
+    config = config or Config()
+    if not take.calibration_board:
+        raise InputError("the take has no [calibration_footage]", path=take.file,
+                         fix="add a [calibration_footage] table with the board and its footage")
+    return run_calibration(take.paths.calibration, take.calibration_board,
+                           {n: str(p) for n, p in take.calibration_sources.items()},
+                           timestamps={n: str(p) for n, p in take.calibration_timestamps.items()} or None,
+                           model=config.model, every=config.every, workers=config.workers,
+                           export=tuple(config.export), progress=progress)

@@ -244,6 +244,10 @@ class Rig:
     def __iter__(self):
         return iter(self.cameras)
 
+    def ordered(self, names) -> "Rig":
+        """The cameras called `names`, in that order (KeyError for a missing one)."""
+        return Rig([self[n] for n in names], source=self.source)
+
     def __getitem__(self, key: int | str) -> Camera:
         if isinstance(key, str):
             for cam in self.cameras:

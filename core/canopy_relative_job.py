@@ -29,6 +29,7 @@ import time
 import tomllib
 from collections import Counter, deque
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ import numpy as np
 from .canopy_colour import (OK, CanopyMeasurement, flag_inconsistent, measure_frame, undistortion_maps,
                             wrap_deg)
 from .errors import ChuteScopeError, InputError
+from .options import check_option_keys
 from .take import Take, load_take, write_atomic
 
 COLUMNS = ["frame", "time_s", "u_px", "v_px", "dx_m", "dy_m", "twist_deg", "status"]
@@ -67,7 +69,7 @@ def _camera_and_distance(take: Take, camera: str | None, trailing_distance_m: fl
 def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m: float | None = None,
                         progress=None) -> dict:
     """Measure every frame set of the take's upward camera and write the track and summary;
-    returns the summary. progress(done, total, frame_set, {"status": ...}) after each frame set."""
+    returns the summary. progress(done, total, frame=frame_set, failed=...) after each frame set."""
     take = take if isinstance(take, Take) else load_take(take)
     t_start = time.time()
     name, D = _camera_and_distance(take, camera, trailing_distance_m)
@@ -110,7 +112,7 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
             k, fut, why = pending.popleft()
             results[k] = why if fut is None else fut.result()
             if progress is not None:
-                progress(done, n, k, {"status": results[k].status})
+                progress(done, n, frame=k, failed=results[k].status != OK)
 
         done = 0
         for k in range(n):
@@ -132,7 +134,7 @@ def _fmt(v, digits: int) -> str:
 
 
 def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement], t_start: float) -> dict:
-    out = take.analysis_dir / "tracks"
+    out = take.paths.tracks
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -207,3 +209,38 @@ def compare_with_truth(take: Take, name: str, tb, results: list[CanopyMeasuremen
             "glare_frames": flags["glare"][0], "glare_flagged": flags["glare"][1],
             "occluded_frames": flags["occluded"][0], "occluded_flagged": flags["occluded"][1],
             "clean_frames": clean[0], "clean_flagged": clean[1]}
+
+
+@dataclass
+class Config:
+    """The job catalogue's options (core.jobs): None takes the take's [payload_camera] values."""
+    camera: str | None = None
+    trailing_distance_m: float | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Config":
+        return cls(**check_option_keys(cls, d, "canopy-relative"))
+
+
+def run(take: Take, config: Config | None = None, progress=None) -> dict:
+    config = config or Config()
+    return run_canopy_relative(take, camera=config.camera, trailing_distance_m=config.trailing_distance_m,
+                               progress=progress)
+
+
+@dataclass
+class PlotsConfig:
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "PlotsConfig":
+        return cls(**check_option_keys(cls, d, "canopy-relative plot"))
+
+
+def run_plots(take: Take, config: PlotsConfig | None = None, progress=None) -> dict:
+    """The canopy-relative track's plots under the products folder (the payload camera's products)."""
+    from .system_plots import plot_canopy_relative
+
+    track = take.paths.tracks / "canopy_relative.csv"
+    if not track.is_file():
+        raise InputError("no canopy-relative track", path=track,
+                         fix="run `bin/chutescope track TAKE --target canopy-relative` first")
+    return {"plots": [str(p) for p in plot_canopy_relative(track, take.paths.products)]}

@@ -46,18 +46,22 @@ import csv
 import functools
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .cloud_store import finished_frames, frame_file, read_frame_clouds
 from .errors import InputError
+from .options import check_option_keys
+from .take import Take
 from .fea_align import (FitFrame, _brief, _change, _check_near, _start, align_mesh, align_window,
                         cloud_covariances, line_of_sight_covariances, residuals)
 from .fea_compare import (STAT_COLUMNS, SurfaceQuery, canopy_extent, distance_histogram, distance_stats,
                           transform_points)
 from .fea_mesh import read_fea_mesh
 from .track_job import read_vent_track
+from .take_paths import TakePaths
 
 COLUMNS = ("frame",) + STAT_COLUMNS
 FIT_COLUMNS = ("frame", "n_fit_points", "n_inliers", "offset_m", "offset_sigma_m", "weighted_mean_signed_m",
@@ -104,23 +108,14 @@ def _histogram_png(path: Path, d: np.ndarray, title: str) -> None:
 def reconstruction_rig(root: Path):
     """(rig in the take's camera order, its file) the clouds were triangulated with, or
     (None, why) when it cannot be had (no take.toml, no calibration)."""
-    from .rig_io import load_rig
-    from .camera import Rig
     from .take import load_take
 
     try:
         take = load_take(root)
     except (InputError, OSError) as e:
         return None, f"no take.toml ({getattr(e, 'what', e)})"
-    run = root / "analysis" / "reconstruct_run.json"
-    path, fmt, units = take.calibration, take.calibration_format, take.calibration_units
     try:
-        if run.is_file():
-            rig_file = json.loads(run.read_text()).get("rig")
-            if rig_file and Path(rig_file).is_file() and Path(rig_file).resolve() != Path(path).resolve():
-                path, fmt, units = Path(rig_file), "anipose", "m"     # the pose-corrected rig
-        rig = load_rig(path, format=fmt, units=units)
-        return Rig([rig[n] for n in take.camera_names], source=str(path)), str(path)
+        return take.rig_in_use(take.clouds_rig_file())
     except (InputError, OSError, KeyError, ValueError) as e:
         return None, f"calibration not readable ({getattr(e, 'what', e)})"
 
@@ -251,7 +246,7 @@ def align_frames(points: dict, vents: dict | None, pivot, meshes, *, mesh_of=Non
         out.transform = T
         alignments[k] = out
         if progress:
-            progress(i + 1, len(wanted), k)
+            progress(i + 1, len(wanted), frame=k)
     wfit = None
     done = sorted(alignments)
     if window_fit and len(done) > 1 and any_start is not None:
@@ -272,8 +267,8 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
             fit_scale: bool = False) -> dict:
     t_start = time.time()
     root = _root(take)
-    analysis = root / "analysis"
-    clouds_dir = analysis / "clouds"
+    paths = TakePaths.of(root)
+    clouds_dir = paths.clouds
     if align not in ("none", "axis", "icp"):
         raise InputError(f"unknown --align {align!r}", fix="choose none, axis or icp")
     align_kind = kind if align_kind is None else align_kind
@@ -295,10 +290,10 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
     if not use:
         raise InputError("none of the requested frame sets has a cloud", path=clouds_dir,
                          fix="reconstruct those frames, or choose frames that have clouds")
-    track, track_pivot = read_vent_track(analysis)
+    track, track_pivot = read_vent_track(paths.analysis)
     vents = {int(k): track.xyz_smooth[i] for i, k in enumerate(track.frame)} if track is not None else None
     if align != "none" and vents is None:
-        raise InputError("--align axis/icp needs the vent track", path=analysis / "tracks" / "vent.csv",
+        raise InputError("--align axis/icp needs the vent track", path=paths.tracks / "vent.csv",
                          fix=f"run `bin/chutescope track {root} --target vent`, or use --align none")
     piv = np.asarray(pivot if pivot is not None else (track_pivot if track_pivot is not None else [0, 0, 0]), float)
     rig, rig_source = reconstruction_rig(root) if align == "icp" else (None, "not used")
@@ -341,12 +336,12 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
         if al.fit is not None:
             fit_rows.append(_fit_row(k, al.fit))
         if progress and align != "icp":
-            progress(len(rows), len(alignments), k)
+            progress(len(rows), len(alignments), frame=k)
     if not rows:
         raise InputError(f"no frame could be compared ({'; '.join(f'{k}: {w}' for k, w in failed.items())})",
                          path=mesh_path, fix="check --units and the mesh, and that the vent is tracked")
 
-    out = analysis / "fea"
+    out = paths.fea
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "comparison.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -379,3 +374,34 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
                    f"{Path(mesh_path).name}: {len(rows)} frame(s), align {align}")
     summary["comparison_csv"] = str(out / "comparison.csv")
     return summary
+
+
+@dataclass
+class Config:
+    """The job catalogue's options (core.jobs). mesh None: the take.toml's [fea] mesh."""
+    mesh: str | None = None
+    units: str | None = None               # None: the take.toml's [fea] units, else m
+    align: str = "icp"
+    frames: list | None = None
+    pivot: list | None = None
+    pool: int | str = "auto"
+    axial: str = "fit"
+    fit_scale: bool = False
+    align_kind: str | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Config":
+        return cls(**check_option_keys(cls, d, "FEA"))
+
+
+def run(take: Take, config: Config | None = None, progress=None) -> dict:
+    config = config or Config()
+    mesh, units = config.mesh, config.units
+    if mesh is None:
+        if take.fea is None:
+            raise InputError("no FEA mesh to compare with", path=take.file,
+                             fix="pass --mesh FILE, or name one in take.toml: [fea] mesh = \"canopy.k\"")
+        mesh, units = str(take.fea.mesh), units or take.fea.units
+    return run_fea(take, mesh, units=units or "m", align=config.align, frames=config.frames, pivot=config.pivot,
+                   pool=config.pool, axial=config.axial, fit_scale=config.fit_scale, align_kind=config.align_kind,
+                   progress=progress)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,7 @@ from .cloud_store import KINDS, finished_frames, frame_file, read_frame_clouds
 from .errors import InputError
 from .fea_compare import STAT_COLUMNS, SurfaceQuery, distance_stats
 from .fea_job import _histogram_png, _num   # one histogram and one number format for the fea files
+from .take_paths import TakePaths
 
 FEA_DIR = "fea"
 COMPARISON_FILE = "comparison.csv"
@@ -63,7 +65,7 @@ def _root(take) -> Path:
 
 
 def fea_dir(take) -> Path:
-    return _root(take) / "analysis" / FEA_DIR
+    return TakePaths.of(_root(take)).fea
 
 
 def _fix_run(take) -> str:
@@ -141,7 +143,7 @@ def frame_points(take, frame: int, kind: str = "triplet") -> np.ndarray:
     """The finite world points of frame set `frame`'s `kind` cloud, in file order."""
     if kind not in KINDS:
         raise InputError(f"unknown cloud kind {kind!r}", fix=f"choose one of {', '.join(KINDS)}")
-    clouds_dir = _root(take) / "analysis" / "clouds"
+    clouds_dir = TakePaths.of(_root(take)).clouds
     path = frame_file(clouds_dir, int(frame))
     if not path.is_file():
         raise InputError(f"frame set {int(frame)} has no point cloud", path=path, frame=int(frame),
@@ -272,7 +274,7 @@ def prepare_overlay(take, mesh_path, *, units: str = "m", align: str = "icp", ki
     if is_series(path):
         meshes = list(iter_fea_series(path, units=units))       # refuses mixed units across steps
         steps = [(key, m.source) for key, m in meshes]
-        clouds_dir = _root(take) / "analysis" / "clouds"
+        clouds_dir = TakePaths.of(_root(take)).clouds
         done = finished_frames(clouds_dir) if clouds_dir.is_dir() else []
         if not done:
             raise InputError("the take has no point clouds", path=clouds_dir,
@@ -314,7 +316,7 @@ def prepare_overlay(take, mesh_path, *, units: str = "m", align: str = "icp", ki
                      "mesh": str(steps[j][1]), "units": units, "kind": kind}
         pooled.append(d)
         if progress:
-            progress(i + 1, len(transforms), "colouring the cloud")
+            progress(i + 1, len(transforms), stage="colouring the cloud")
     if is_series(path):
         _finish_series_files(take, summary, np.concatenate(pooled),
                              f"{path.name}: {len(frames)} frame(s), {len(steps)} steps, align {align}")
@@ -325,3 +327,23 @@ def prepare_overlay(take, mesh_path, *, units: str = "m", align: str = "icp", ki
     return {"summary": summary, "steps": out_steps, "transforms": transforms, "step_of_frame": step_of_frame,
             "frames": frames, "range_m": color_range_m(pooled), "units": units, "align": align, "kind": kind,
             "mesh": str(path), "series": is_series(path)}
+
+
+@dataclass
+class OverlayConfig:
+    """The job catalogue's options for Blender's overlay (core.jobs "fea-overlay")."""
+    mesh: str = ""
+    units: str = "m"
+    align: str = "icp"
+    kind: str = "triplet"
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "OverlayConfig":
+        from .options import check_option_keys
+
+        return cls(**check_option_keys(cls, d, "FEA overlay"))
+
+
+def run_overlay(take, config: OverlayConfig, progress=None) -> dict:
+    return prepare_overlay(take, config.mesh, units=config.units, align=config.align, kind=config.kind,
+                           progress=progress)

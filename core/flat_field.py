@@ -459,7 +459,7 @@ def residual_nonuniformity(frames: Iterable[np.ndarray], gain) -> dict:
 
 # ---- the take -------------------------------------------------------------------------------------
 def flat_field_path(take, name: str) -> Path:
-    return take.analysis_dir / "flat_field" / f"{name}.npz"
+    return take.paths.flat_field / f"{name}.npz"
 
 
 def _read_card(path: Path, camera: str):

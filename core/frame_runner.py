@@ -103,13 +103,14 @@ class ConsoleProgress:
         self.failed = 0
         self._bar = None
 
-    def __call__(self, done: int, total: int, frame: int | None = None, summary: dict | None = None) -> None:
+    def __call__(self, done: int, total: int, *, stage: str | None = None, frame: int | None = None,
+                 failed: bool = False) -> None:
         if self._bar is None:
             from tqdm import tqdm
             self.failed = 0
             self._bar = tqdm(total=total, desc=self.label, unit=self.unit, file=self.file,
                              disable=not self.enabled, dynamic_ncols=True, smoothing=0.1)
-        if frame is not None and summary is None:
+        if failed:
             self.failed += 1
             self._bar.set_postfix(failed=self.failed, refresh=False)
         self._bar.update(done - self._bar.n)
@@ -133,7 +134,7 @@ def run_frames(task: FrameTask, frames: Iterable[int], *, is_done: Callable[[int
                on_failure: Callable[[int, str], object] | None = None, label: str = "frames") -> RunSummary:
     """Run task(frame) for every frame that is not done yet; see the module docstring.
 
-    progress(done, total, frame, summary) is called once with (0, total, None, None) before the
+    progress(done, total, frame=..., failed=...) is called once as progress(0, total) before the
     first frame and after every frame, where total counts the frames to run (skipped ones
     excluded), done those finished so far (successfully or not), and summary is None for a
     frame that failed. Frames run in the order given (is_done skips finished ones; repeated
@@ -146,7 +147,7 @@ def run_frames(task: FrameTask, frames: Iterable[int], *, is_done: Callable[[int
     tally = _Tally(len(todo), progress, on_failure, label)
     if todo:
         if progress is not None:
-            progress(0, len(todo), None, None)
+            progress(0, len(todo))
         if scheduler:
             _run_dask(task, todo, scheduler, workers, tally)
         elif workers == 1:
@@ -179,7 +180,7 @@ class _Tally:
             if self.on_failure is not None:
                 self.on_failure(frame, value)
         if self.progress is not None:
-            self.progress(len(self.results) + len(self.failed), self.total, frame, value if ok else None)
+            self.progress(len(self.results) + len(self.failed), self.total, frame=frame, failed=not ok)
 
     def died(self, frame: int, detail: str = "") -> None:
         self.deaths += 1

@@ -6,10 +6,12 @@ CloudCompare, MeshLab, open3d and Blender's PLY importer read them.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .options import check_option_keys
 from .cloud_store import ATTRIBUTES, KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 
 _PLY_TYPE = {np.dtype(np.float64): "double", np.dtype(np.float32): "float", np.dtype(np.uint8): "uchar",
@@ -71,3 +73,32 @@ def export_clouds(clouds_dir: str | Path, out_dir: str | Path, *, frames=None, k
     if progress is not None:
         progress(len(todo), len(todo))
     return written
+
+
+@dataclass
+class Config:
+    """The job catalogue's options (core.jobs): out_dir None: take.paths.export / "ply"."""
+    out_dir: str | None = None
+    frames: list | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Config":
+        return cls(**check_option_keys(cls, d, "export"))
+
+
+def run(take, config: Config | None = None, progress=None) -> dict:
+    from .errors import InputError
+
+    config = config or Config()
+    src = take.paths.clouds
+    if not any(src.glob("frame_*.npz")):
+        raise InputError("the take has no reconstructed clouds", path=src,
+                         fix="run `bin/chutescope reconstruct TAKE` first")
+    frames = None
+    if config.frames is not None:
+        wanted = {int(k) for k in config.frames}
+        frames = [k for k in finished_frames(src) if k in wanted]
+    out = Path(config.out_dir) if config.out_dir else take.paths.export / "ply"
+    written = export_clouds(src, out, frames=frames, progress=progress,
+                            world_frame=f"camera 1 ({take.camera_names[0]}) of {take.calibration.name}, metres")
+    return {"files": [str(p) for p in written], "out_dir": str(out)}

@@ -88,20 +88,19 @@ class ProductsConfig:
         return cls(**(d or {}))
 
 
-def products_dir(take: Take) -> Path:
-    return take.analysis_dir / "products"
+Config = ProductsConfig
+
+
+def run(take: Take, config: ProductsConfig | None = None, progress=None) -> dict:
+    """The job catalogue's entry (core.jobs): the canopy products from the take's clouds."""
+    return run_products(take, config, progress=progress)
 
 
 def _clouds_rig(take: Take, clouds: FrameClouds) -> Rig:
     """The rig the cloud was triangulated with (its meta names it): covariances and
     reprojections must use the same cameras."""
-    from .rig_io import load_rig
-
     path = clouds.meta.get("rig")
-    if path and Path(path).is_file() and Path(path).resolve() != Path(take.calibration).resolve():
-        rig = load_rig(path, format="anipose")
-        return Rig([rig[n] for n in take.camera_names], source=str(path))
-    return take.rig
+    return take.rig_in_use(path if path and Path(path).is_file() else None)[0]
 
 
 def read_series(name: str, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +134,7 @@ class _Inputs:
         from .track_job import read_vent_track
 
         self.take = take
-        self.clouds_dir = take.analysis_dir / "clouds"
+        self.clouds_dir = take.paths.clouds
         done = set(finished_frames(self.clouds_dir)) if self.clouds_dir.is_dir() else set()
         if not done:
             raise InputError("the take has no point clouds", path=self.clouds_dir,
@@ -211,7 +210,7 @@ def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], d
             a = AreaEstimate.failed(str(e))
         estimates[k] = a
         if progress:
-            progress(i + 1, len(inp.frames), f"area frame {k}")
+            progress(i + 1, len(inp.frames), stage="area", frame=k)
     peak = max((a.area_m2 for a in estimates.values() if math.isfinite(a.area_m2)), default=float("nan"))
     frames = list(estimates)
     area = np.array([estimates[k].area_m2 for k in frames])
@@ -245,7 +244,7 @@ def _silhouette_areas(inp: _Inputs, estimates: dict, progress) -> dict:
                 continue
             out[name][k] = silhouette_area(image, inp.rig[name], estimates[k].kept_p, inp.plane_R, inp.plane_origin)
         if progress:
-            progress(i + 1, len(todo), f"silhouette frame {k}")
+            progress(i + 1, len(todo), stage="silhouette", frame=k)
     return out
 
 
@@ -398,7 +397,7 @@ def _velocities(inp: _Inputs, config: ProductsConfig, out: Path, progress) -> tu
                 failures[method][k] = str(e)
                 rows[method].append([k, t_mid, 0] + [float("nan")] * 5)
         if progress:
-            progress(i + 1, len(starts), f"velocity pairs from frame set {k}")
+            progress(i + 1, len(starts), stage="velocity", frame=k)
     return rows, failures
 
 
@@ -537,7 +536,7 @@ def run_products(take: Take | str | Path, config: ProductsConfig | None = None, 
                          fix="--cpd-span 1 registers consecutive clouds")
     started = time.time()
     inp = _Inputs(take, config)
-    out = products_dir(take)
+    out = take.paths.products
     out.mkdir(parents=True, exist_ok=True)
     series = _series(config, out)      # bad series files fail before the long work
     notes = []
@@ -623,7 +622,7 @@ def _plots(out: Path, take: Take, notes: list) -> list[str]:
 
     try:
         truth = take.root / "truth" if (take.root / "truth" / "truth.toml").is_file() else None
-        return [str(p) for p in plot_products(out, tracks_dir=take.analysis_dir / "tracks", truth_dir=truth)]
+        return [str(p) for p in plot_products(out, tracks_dir=take.paths.tracks, truth_dir=truth)]
     except Exception as e:   # a plot must never lose the products already written
         notes.append(f"plots not written: {type(e).__name__}: {e}")
         return []

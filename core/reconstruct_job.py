@@ -41,14 +41,12 @@ from .camera import Rig
 from .cloud_store import failed_frames, finished_frames, frame_file, read_frame_clouds, write_failure, \
     write_frame_clouds
 from .errors import InputError
+from .options import check_option_keys
 from .pose_triplets import frame_triplets
 from .reconstruction import ReconstructOptions, reconstruct_frame_set
 from .take import Take, load_take, write_atomic
 
-POSE_DIR = "pose_correction"
-POSE_RIG = "rig_corrected.toml"
-POSE_REPORT = "report.json"
-RUN_LOG = "reconstruct_run.json"
+POSE_REPORT = "report.json"            # under take.paths.pose, beside take.paths.pose_rig
 # black-hat contrast of the suspension lines painted over for pose correction (8-bit scale): on the
 # synthetic take it finds 96 % of the lines' pixels darker than 300 of 4095 DN, 3.5 % of the image
 POSE_THIN_LINE_CONTRAST = 0.055
@@ -74,6 +72,14 @@ class ReconstructConfig:
     flat_field: str = "auto"           # auto: when the take has gain maps; on; off
     masks: dict[str, str] = field(default_factory=dict)   # camera -> region-of-interest image
     redo: bool = False                 # recompute frames that are already finished
+    frames: list | str | None = None   # the job catalogue's run: 'A:B[:STEP]', indices, or None for all
+    workers: int | None = None
+    scheduler: str | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "ReconstructConfig":
+        d = check_option_keys(cls, d, "reconstruction")
+        return cls(**dict(d, options=ReconstructOptions.from_dict(d.get("options"))))
 
     def options_dict(self) -> dict:
         return self.options.as_dict()
@@ -88,12 +94,14 @@ class ReconstructConfig:
         return d
 
 
-def clouds_dir(take: Take) -> Path:
-    return take.analysis_dir / "clouds"
+Config = ReconstructConfig
 
 
-def pose_dir(take: Take) -> Path:
-    return take.analysis_dir / POSE_DIR
+def run(take: Take, config: ReconstructConfig | None = None, progress=None) -> dict:
+    """The job catalogue's entry (core.jobs): pose correction, then the clouds of config.frames."""
+    config = config or ReconstructConfig()
+    return run_reconstruction(take, frames=config.frames, workers=config.workers, scheduler=config.scheduler,
+                              config=config, progress=progress)
 
 
 def parse_frames(spec: str | None, n_sets: int) -> list[int]:
@@ -134,8 +142,7 @@ def _take(root: str) -> Take:
 def _rig(path: str, names: tuple[str, ...]) -> Rig:
     from .rig_io import load_rig
 
-    rig = load_rig(path, format="anipose")
-    return Rig([rig[n] for n in names], source=path)
+    return load_rig(path, format="anipose").ordered(names)
 
 
 @functools.lru_cache(maxsize=16)
@@ -198,7 +205,7 @@ def frame_task(root: str, options: dict, rig_file: str | None, flat_field: bool,
     result.frame = k
     result.meta.update({"time_s": fs.time_s, "camera_frames": fs.frames, "cameras_not_used": missing,
                         "flat_field": flat_field, "rig": rig_file or str(take.calibration), "stamp": stamp})
-    write_frame_clouds(clouds_dir(take), result)
+    write_frame_clouds(take.paths.clouds, result)
     return {"frame": k, "pairwise": len(result.clouds["pairwise"]), "triplet": len(result.clouds["triplet"]),
             "n_matches": result.meta["n_matches"], "timing_s": result.meta["timing_s"]}
 
@@ -232,8 +239,8 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
     from .pose_correction import FIT_WEAK_MAX_STD_DEG, HOLD_WEAK_RATIO, correct_poses
     from .rig_io import save_rig
 
-    out = pose_dir(take)
-    rig_path, report_path = out / POSE_RIG, out / POSE_REPORT
+    out = take.paths.pose
+    rig_path, report_path = take.paths.pose_rig, out / POSE_REPORT
     if not config.pose_correction:
         return None, {"status": "off"}
     options = config.pose_options_dict()
@@ -319,7 +326,7 @@ def _pose_stage(take: Take, frames: list[int], config: ReconstructConfig, flat_f
 def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, config: ReconstructConfig | None = None,
                        progress=None) -> dict:
     """Reconstruct the take's frame sets (`frames`: 'A:B[:STEP]', a list of indices or None
-    for all). Returns a summary; per-frame results are in clouds_dir(take)."""
+    for all). Returns a summary; per-frame results are in take.paths.clouds."""
     from .frame_runner import run_frames
 
     take = take if isinstance(take, Take) else load_take(take)
@@ -345,7 +352,7 @@ def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, confi
     options = config.options_dict()
     masks = {n: str(p) for n, p in config.masks.items()}
     stamp = _stamp(options, rig_file, flat_field, masks)
-    out = clouds_dir(take)
+    out = take.paths.clouds
     out.mkdir(parents=True, exist_ok=True)
 
     def is_done(k: int) -> bool:
@@ -368,8 +375,8 @@ def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, confi
         "frames_failed": [[int(k), str(r)] for k, r in summary.failed],
         "seconds": time.time() - t_start, "rate_frames_per_s": summary.rate,
         "pose_correction": pose_report, "rig": rig_file or str(take.calibration), "flat_field": flat_field,
-        "stamp": stamp, "config": {"options": options, **{k: v for k, v in asdict(config).items() if k != "options"}},
+        "stamp": stamp, "config": {"options": options, **{k: v for k, v in asdict(config).items() if k not in ("options", "frames", "workers", "scheduler")}},
         "finished_frames_on_disk": len(finished_frames(out)), "failed_frames_on_disk": len(failed_frames(out)),
     }
-    write_atomic(take.analysis_dir / RUN_LOG, json.dumps(result, indent=1, default=str))
+    write_atomic(take.paths.reconstruct_run, json.dumps(result, indent=1, default=str))
     return result

@@ -35,10 +35,12 @@ import os
 import re
 import shlex
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
 import numpy as np
+from .take_paths import TakePaths
 
 REPORT_FILE = "report.html"
 REPORT_FILES_DIR = "report_files"       # the report's own images, under TAKE/analysis/
@@ -133,7 +135,8 @@ class _Ctx:
         self.root = take_dir.parent if take_dir.is_file() else take_dir
         self.take = None
         self.take_error = None
-        self.analysis = self.root / "analysis"
+        self.paths = TakePaths.of(self.root)
+        self.analysis = self.paths.analysis
         self.notes: list[dict] = []          # {source, text}
         self.arg = shlex.quote(str(take_dir))
         self.make_plots = True
@@ -210,7 +213,7 @@ def _timebase_section(ctx: _Ctx) -> dict:
 
 
 def _calibration_report(ctx: _Ctx) -> tuple[dict | None, Path | None]:
-    cands = [Path(ctx.take.calibration).parent / "report.json", ctx.analysis / "calibration" / "report.json"]
+    cands = [Path(ctx.take.calibration).parent / "report.json", ctx.paths.calibration / "report.json"]
     names = set(ctx.take.camera_names)
     for p in cands:
         if p.is_file():
@@ -279,9 +282,9 @@ def _calibration_section(ctx: _Ctx) -> dict:
 
 
 def _pose_correction(ctx: _Ctx, run: dict | None) -> dict | None:
-    from .reconstruct_job import POSE_DIR, POSE_REPORT
+    from .reconstruct_job import POSE_REPORT
 
-    path = ctx.analysis / POSE_DIR / POSE_REPORT
+    path = ctx.paths.pose / POSE_REPORT
     if path.is_file():
         rep = _read_json(path)
         status = (run or {}).get("pose_correction", {}).get("status", "computed")
@@ -326,10 +329,9 @@ def _pose_correction(ctx: _Ctx, run: dict | None) -> dict | None:
 
 def _reconstruction_section(ctx: _Ctx) -> dict:
     from .product_plots import plot_reconstruction_stats, reconstruction_stats
-    from .reconstruct_job import RUN_LOG
 
-    clouds = ctx.analysis / "clouds"
-    run_path = ctx.analysis / RUN_LOG
+    clouds = ctx.paths.clouds
+    run_path = ctx.paths.reconstruct_run
     run = _read_json(run_path) if run_path.is_file() else None
     stats = reconstruction_stats(clouds)
     if not stats and run is None:
@@ -389,7 +391,7 @@ def _reconstruction_section(ctx: _Ctx) -> dict:
 
 
 def _vent_section(ctx: _Ctx) -> dict:
-    tdir = ctx.analysis / "tracks"
+    tdir = ctx.paths.tracks
     path = tdir / "vent_summary.json"
     if not path.is_file():
         return _not_run(ctx.cmd("bin/chutescope track TAKE"), "no vent track (analysis/tracks/vent_summary.json)")
@@ -416,8 +418,8 @@ def _vent_section(ctx: _Ctx) -> dict:
     if frames:
         facts.append(("frame sets by outcome", ", ".join(f"{k} {v}" for k, v in sorted(frames.items()))))
     plot = ctx.plots.written.get("vent_track") if ctx.plots is not None else None
-    if plot is None and (ctx.analysis / "products" / "plots" / "vent_track.png").is_file():
-        plot = ctx.analysis / "products" / "plots" / "vent_track.png"
+    if plot is None and (ctx.paths.products / "plots" / "vent_track.png").is_file():
+        plot = ctx.paths.products / "plots" / "vent_track.png"
     return {"facts": facts, "cameras": cams, "plot": ctx.img(plot) if plot else None}
 
 
@@ -782,7 +784,7 @@ def _caption(plot: str, pdir: Path) -> str:
 def _products_section(ctx: _Ctx) -> dict:
     from .product_plots import PLOTS_DIR, read_table
 
-    pdir = ctx.analysis / "products"
+    pdir = ctx.paths.products
     cmd = ctx.cmd("bin/chutescope products TAKE")
     if not pdir.is_dir():
         return _not_run(cmd, "no data products (analysis/products/)")
@@ -1089,7 +1091,7 @@ def _truth_products(ctx: _Ctx, truth, truth_dir: Path | None) -> dict:
     truth = truth if isinstance(truth, dict) else ({} if truth is None else {"value": truth})
     tables, verdicts, rest = [], [], {}
     errors = None
-    area = read_table(ctx.analysis / "products" / "area.csv")
+    area = read_table(ctx.paths.products / "area.csv")
     if area is not None and truth_dir is not None and truth_dir.is_dir():
         try:
             errors = area_errors(area, truth_dir)
@@ -1120,8 +1122,8 @@ def _truth_products(ctx: _Ctx, truth, truth_dir: Path | None) -> dict:
     plot = None
     if ctx.plots is not None and "area_error" in ctx.plots.written:
         plot = ctx.img(ctx.plots.written["area_error"])
-    elif ctx.plots is None and (ctx.analysis / "products" / "plots" / "area_error.png").is_file():
-        plot = ctx.img(ctx.analysis / "products" / "plots" / "area_error.png")
+    elif ctx.plots is None and (ctx.paths.products / "plots" / "area_error.png").is_file():
+        plot = ctx.img(ctx.paths.products / "plots" / "area_error.png")
     blocks = []
     for name, d in rest.items():
         blocks.append({"title": f"{name}: further figures (products job)",
@@ -1131,7 +1133,7 @@ def _truth_products(ctx: _Ctx, truth, truth_dir: Path | None) -> dict:
 
 def _truth_section(ctx: _Ctx) -> dict:
     truth_dir = ctx.truth_dir
-    pdir = ctx.analysis / "products"
+    pdir = ctx.paths.products
     blocks = []
     summary_truth = None
     if (pdir / "products_summary.json").is_file():
@@ -1199,9 +1201,9 @@ def _truth_pose(ctx: _Ctx, truth_dir: Path) -> dict | None:
     drift = tomllib.loads(path.read_text()).get("drift")
     if not drift:
         return None
-    from .reconstruct_job import POSE_DIR, POSE_REPORT
+    from .reconstruct_job import POSE_REPORT
 
-    pose_path = ctx.analysis / POSE_DIR / POSE_REPORT
+    pose_path = ctx.paths.pose / POSE_REPORT
     corr = {}
     if pose_path.is_file():
         corr = {c["name"]: c for c in _read_json(pose_path).get("corrections", [])}
@@ -1221,7 +1223,7 @@ def _truth_pose(ctx: _Ctx, truth_dir: Path) -> dict | None:
 
 
 def _truth_vent(ctx: _Ctx, truth_dir: Path) -> dict | None:
-    tdir = ctx.analysis / "tracks"
+    tdir = ctx.paths.tracks
     if not (tdir / "vent.csv").is_file() or not (tdir / "vent_2d.csv").is_file():
         return None
     text = (truth_dir / "truth.toml").read_text() if (truth_dir / "truth.toml").is_file() else ""
@@ -1277,22 +1279,22 @@ def report_context(take_dir: str | Path, *, make_plots: bool = True) -> dict:
             ctx._tb_ok = True
         except Exception as e:
             ctx.note("time base", f"the time base cannot be built: {e}")
-    if make_plots and (ctx.analysis / "products").is_dir():
+    if make_plots and (ctx.paths.products).is_dir():
         from .product_plots import plot_products
 
         try:
-            ctx.plots = plot_products(ctx.analysis / "products", tracks_dir=ctx.analysis / "tracks",
+            ctx.plots = plot_products(ctx.paths.products, tracks_dir=ctx.paths.tracks,
                                       truth_dir=ctx.truth_dir)
         except Exception as e:
             ctx.note("plots", f"the product plots could not be drawn: {type(e).__name__}: {e}")
-    elif make_plots and (ctx.analysis / "tracks" / "vent.csv").is_file():
+    elif make_plots and (ctx.paths.tracks / "vent.csv").is_file():
         # no products yet, but a vent track: its plot goes where the products' plots will go
         from .product_plots import Plots, _plot_vent, read_table
 
         ctx.plots = Plots()
         try:
-            got = _plot_vent(read_table(ctx.analysis / "tracks" / "vent.csv"),
-                             ctx.analysis / "products" / "plots" / "vent_track.png", ctx.truth_dir)
+            got = _plot_vent(read_table(ctx.paths.tracks / "vent.csv"),
+                             ctx.paths.products / "plots" / "vent_track.png", ctx.truth_dir)
             ctx.plots.add("vent_track", got if isinstance(got, Path) else None,
                           None if isinstance(got, Path) else got)
         except Exception as e:
@@ -1332,7 +1334,24 @@ def write_report(take_dir: str | Path, *, make_plots: bool = True) -> Path:
     context = report_context(take_dir, make_plots=make_plots)
     html = render_report(context)
     root = Path(context["take_dir"])
-    out = root / "analysis" / REPORT_FILE
+    out = TakePaths.of(root).report
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, html)
     return out
+
+
+@dataclass
+class Config:
+    """The job catalogue's options (core.jobs)."""
+    make_plots: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Config":
+        from .options import check_option_keys
+
+        return cls(**check_option_keys(cls, d, "report"))
+
+
+def run(take, config: Config | None = None, progress=None) -> dict:
+    config = config or Config()
+    return {"report": str(write_report(take.root, make_plots=config.make_plots))}

@@ -67,13 +67,24 @@ class SystemProductsConfig:
         return cls(**d)
 
 
+Config = SystemProductsConfig
+
+
+def run(take: Take, config: SystemProductsConfig | None = None, progress=None) -> dict:
+    """The job catalogue's entry (core.jobs): one step, reported when done."""
+    summary = run_system_products(take, config)
+    if progress is not None:
+        progress(1, 1, stage="system products")
+    return summary
+
+
 SYSTEM_TRACK_FILES = ("canopy.csv", "payload.csv", "canopy_2d.csv", "payload_2d.csv")
 
 
 def has_system_tracks(take: Take) -> bool:
     """Whether the take has ground-camera tracks: any of their files (an incomplete set is an
     error run_system_products names, not a reason to skip the products silently)."""
-    tracks = take.analysis_dir / "tracks"
+    tracks = take.paths.tracks
     return any((tracks / f).is_file() for f in SYSTEM_TRACK_FILES)
 
 
@@ -115,7 +126,7 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     take = take if isinstance(take, Take) else load_take(take)
     config = config or SystemProductsConfig()
     started = time.time()
-    tracks = take.analysis_dir / "tracks"
+    tracks = take.paths.tracks
     missing = [f for f in SYSTEM_TRACK_FILES if not (tracks / f).is_file()]
     if missing:
         raise InputError(f"the take's canopy and payload tracks are missing {', '.join(missing)}", path=tracks,
@@ -149,7 +160,7 @@ def run_system_products(take: Take | str | Path, config: SystemProductsConfig | 
     aoa_c = angle_of_attack_deg(Pc, Pp, Ac)
     aoa_p = angle_of_attack_deg(Pc, Pp, Ap)
 
-    out = take.analysis_dir / "products"
+    out = take.paths.products
     rows = []
     for i, k in enumerate(canopy.frame):
         why = [f"canopy: {canopy.status[i]}"] if not canopy.ok[i] else []

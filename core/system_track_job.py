@@ -60,6 +60,9 @@ class SystemTrackConfig:
         return cls(**d)
 
 
+Config = SystemTrackConfig
+
+
 def _gray_reader(take: Take, name: str):
     """(read_gray, unreadable): read_gray(k) for frame set k of camera `name` gives 8-bit gray,
     None where it has no frame or the frame cannot be read (then unreadable[k] says why)."""
@@ -149,7 +152,7 @@ def run_system_tracking(take: Take | str | Path, config: SystemTrackConfig | Non
     n, V = tb.n_sets, len(names)
     times = tb.times_s
     cameras = [take.pointed_cameras(k) for k in range(n)]
-    out = take.analysis_dir / "tracks"
+    out = take.paths.tracks
     out.mkdir(parents=True, exist_ok=True)
     summary = {"target": "canopy,payload", "status": "done", "take": str(take.root), "options": asdict(config),
                "frame_sets": n, "cameras": names, "bodies": {}}
@@ -312,3 +315,8 @@ def _error_stats(e: np.ndarray) -> dict:
         return {"n": 0}
     return {"n": int(len(e)), "rms": float(np.sqrt(np.mean(e ** 2))), "median": float(np.median(e)),
             "p95": float(np.percentile(e, 95)), "max": float(e.max())}
+
+
+def run(take: Take, config: SystemTrackConfig | None = None, progress=None) -> dict:
+    """The job catalogue's entry (core.jobs)."""
+    return run_system_tracking(take, config=config, progress=progress)

@@ -27,6 +27,9 @@ Schema (format "chutescope-take/1"); paths are relative to the take folder unles
     [payload_camera]                  # optional: a camera on the payload looking up at the canopy
     camera = "up"
     trailing_distance_m = 8.0         # camera to canopy along its axis (riser + suspension length)
+    [fea]                             # optional: the FEA canopy mesh `run` compares the clouds with
+    mesh = "fea/canopy.k"             # LS-DYNA deck, VTU, or any mesh meshio reads
+    units = "mm"                      # the mesh's length unit: m, mm or in
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ from pathlib import Path
 from .camera import Rig
 from .errors import ChuteScopeError, InputError
 from .frames import FrameSource, open_source
+from .take_paths import TakePaths
 from .timebase import TimeBase, build_time_base, read_timestamps
 
 FORMAT = "chutescope-take/1"
@@ -64,6 +68,13 @@ class PayloadCamera:
 
 
 @dataclass
+class FeaEntry:
+    """The FEA canopy mesh named in take.toml."""
+    mesh: Path
+    units: str = "m"
+
+
+@dataclass
 class Take:
     root: Path
     name: str
@@ -77,6 +88,7 @@ class Take:
     calibration_sources: dict[str, Path] = field(default_factory=dict)
     calibration_timestamps: dict[str, Path] = field(default_factory=dict)
     payload_camera: PayloadCamera | None = None
+    fea: FeaEntry | None = None
 
     @property
     def file(self) -> Path:
@@ -84,7 +96,12 @@ class Take:
 
     @property
     def analysis_dir(self) -> Path:
-        return self.root / "analysis"
+        return self.paths.analysis
+
+    @property
+    def paths(self) -> TakePaths:
+        """The folders and files of the take's results (core.take_paths)."""
+        return TakePaths.of(self.root)
 
     @property
     def camera_names(self) -> list[str]:
@@ -104,7 +121,38 @@ class Take:
 
         rig = load_rig(self.calibration, format=self.calibration_format, units=self.calibration_units)
         check_names_match(rig, self.camera_names, self.calibration)
-        return Rig([rig[n] for n in self.camera_names], source=str(self.calibration))
+        return rig.ordered(self.camera_names)
+
+    def rig_in_use(self, rig_file: str | Path | None = None) -> tuple[Rig, str]:
+        """(rig in the take's camera order, its file): `rig_file` where one is given and is not the
+        calibration itself (a pose-corrected or a user's rig, in metres), the calibration otherwise.
+        Every stage that reads a result asks here which cameras made it."""
+        from .rig_io import load_rig
+
+        if rig_file is None or Path(rig_file).resolve() == Path(self.calibration).resolve():
+            return self.rig, str(self.calibration)
+        path = Path(rig_file)
+        pose_rig = self.paths.pose_rig
+        rig = load_rig(path, format="anipose" if pose_rig.is_file() and path.resolve() == pose_rig.resolve() else None)
+        missing = [n for n in self.camera_names if n not in rig.names]
+        if missing:
+            raise InputError(f"the rig file has no cameras {', '.join(missing)}", path=path,
+                             fix="give a calibration of the take's cameras")
+        return rig.ordered(self.camera_names), str(path)
+
+    def clouds_rig_file(self) -> Path | None:
+        """The rig file the take's last reconstruction triangulated with (reconstruct_run.json),
+        or None when it named none that still exists."""
+        import json
+
+        run = self.paths.reconstruct_run
+        if not run.is_file():
+            return None
+        try:
+            rig_file = json.loads(run.read_text()).get("rig")
+        except (OSError, ValueError):
+            return None
+        return Path(rig_file) if rig_file and Path(rig_file).is_file() else None
 
     @cached_property
     def sources(self) -> dict[str, FrameSource]:
@@ -260,7 +308,20 @@ def load_take(path: str | Path) -> Take:
                 calibration_format=info.get("calibration_format"),
                 calibration_units=str(info.get("calibration_units", "m")), ground_truth=_resolve(root, gt),
                 calibration_board=board, calibration_sources=cal_sources, calibration_timestamps=cal_stamps,
-                payload_camera=payload)
+                payload_camera=payload, fea=_fea(data.get("fea"), root, file))
+
+
+def _fea(table: dict | None, root: Path, file: Path) -> FeaEntry | None:
+    """The [fea] table (see the module doc)."""
+    if not table:
+        return None
+    if not isinstance(table, dict) or not isinstance(table.get("mesh"), str):
+        raise InputError("[fea] needs mesh = \"FILE\" (the FEA canopy mesh)", path=file,
+                         fix="name the mesh file, or remove the [fea] table")
+    units = table.get("units", "m")
+    if units not in ("m", "mm", "in"):
+        raise InputError(f"[fea] units {units!r} must be m, mm or in", path=file)
+    return FeaEntry(mesh=_resolve(root, table["mesh"]), units=units)
 
 
 def _payload_camera(table: dict | None, names: list[str], file: Path) -> PayloadCamera | None:
@@ -348,6 +409,8 @@ def take_document(take: Take) -> dict:
         if take.payload_camera.trailing_distance_m is not None:
             table["trailing_distance_m"] = take.payload_camera.trailing_distance_m
         doc["payload_camera"] = table
+    if take.fea:
+        doc["fea"] = {"mesh": _relative(take.root, take.fea.mesh), "units": take.fea.units}
     return doc
 
 

@@ -61,6 +61,7 @@ class TrackConfig:
     smooth_order: int = 3
     smooth_window_s: float | None = None     # None: one polynomial over the track (the paper's)
     pivot: list | None = None                # tilt measured about this world point; None: the rig origin
+    start: int | None = None                 # frame set to acquire the vent in; None: found
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackConfig":
@@ -68,8 +69,13 @@ class TrackConfig:
         return cls(**d)
 
 
-def tracks_dir(take: Take) -> Path:
-    return take.analysis_dir / "tracks"
+Config = TrackConfig
+
+
+def run(take: Take, config: TrackConfig | None = None, progress=None) -> dict:
+    """The job catalogue's entry (core.jobs): track the vent from config.start."""
+    config = config or TrackConfig()
+    return run_tracking(take, target="vent", start=config.start, config=config, progress=progress)
 
 
 def read_vent_track(analysis_dir: str | Path) -> tuple[Track3D | None, list | None]:
@@ -89,23 +95,11 @@ def _status_text(s: str) -> str:
 
 
 def _choose_rig(take: Take, config: TrackConfig) -> tuple[Rig, str]:
-    from .reconstruct_job import POSE_RIG, pose_dir
-    from .rig_io import load_rig
-
-    names = take.camera_names
     if config.rig:
-        path = Path(config.rig)
-        rig = load_rig(path)
-        missing = [n for n in names if n not in rig.names]
-        if missing:
-            raise InputError(f"the rig file has no cameras {', '.join(missing)}", path=path,
-                             fix="give a calibration of the take's cameras")
-        return Rig([rig[n] for n in names], source=str(path)), str(path)
-    corrected = pose_dir(take) / POSE_RIG
-    if config.pose == "auto" and corrected.is_file():
-        rig = load_rig(corrected, format="anipose")
-        return Rig([rig[n] for n in names], source=str(corrected)), str(corrected)
-    return take.rig, str(take.calibration)
+        return take.rig_in_use(config.rig)
+    if config.pose == "auto" and take.paths.pose_rig.is_file():
+        return take.rig_in_use(take.paths.pose_rig)
+    return take.rig_in_use()
 
 
 def _radii(take: Take, rig: Rig, config: TrackConfig) -> dict[str, float] | None:
@@ -212,7 +206,7 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
     score = np.full((n, V), np.nan)
     reason = np.full((n, V), NOT_TRACKED, object)
     radius_used = {}
-    out = tracks_dir(take)
+    out = take.paths.tracks
 
     with ThreadPoolExecutor(max_workers=V) as pool:
         frames = _Frames(take, flat_field, pool)
@@ -318,7 +312,7 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
                         history, lost_since = [], k
                 done += 1
                 if progress is not None:
-                    progress(done, len(order), k, {})
+                    progress(done, len(order), frame=k)
 
         track(list(range(start_k, n)), acquired, start_k)
         if start_k > 0:     # backward from the start, seeded by the same acquisition

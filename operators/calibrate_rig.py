@@ -4,9 +4,9 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, job_failed, step_running
 from ..addon.compat import show_behind_the_scene
 from ..addon.jobs import Job
-from ..core import job_entries
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
+from ..core.jobs import run_job_at
 
 
 def calibration_unavailable(context) -> str | None:
@@ -46,8 +46,8 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
         self._tracker = JobProgress()
         from ..addon.preferences import job_workers, settings
 
-        job = Job(job_entries.calibrate, str(take.file), state.model, job_workers(0, settings(context)),
-                  on_progress=self._tracker)
+        job = Job(run_job_at, "calibrate", str(take.file),
+                  {"model": state.model, "workers": job_workers(0, settings(context))}, on_progress=self._tracker)
         state.status, state.message = "running", ""
         return self.start_job(context, job)
 
@@ -65,7 +65,7 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
             if cam.name in objects:
                 apply_camera(objects[cam.name], cam)
         state.status, state.rms_px = "done", report["rms_px"]
-        state.report_path = str(scene_take(context.scene).analysis_dir / "calibration" / "report.json")
+        state.report_path = str(scene_take(context.scene).paths.calibration / "report.json")
         state.cameras.clear()
         worst = []
         for c in report["cameras"]:
@@ -103,7 +103,7 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
         take = scene_take(context.scene)
         showing = context.scene.chutescope_calibration.showing_detections
         try:
-            first = {} if showing else write_overlays(take.analysis_dir / "calibration", take.calibration_sources,
+            first = {} if showing else write_overlays(take.paths.calibration, take.calibration_sources,
                                                       take.calibration_board)
         except (ChuteScopeError, OSError, ValueError) as exc:
             self.report({"ERROR"}, f"Show Detections failed: {exc}")

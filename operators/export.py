@@ -5,8 +5,8 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
-from ..core import job_entries
 from ..core.errors import ChuteScopeError
+from ..core.jobs import run_job_at
 
 
 class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Operator):
@@ -27,21 +27,20 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
 
     def invoke(self, context, event):
         if not self.directory:
-            self.directory = str(scene_take(context.scene).analysis_dir / "export" / "ply") + "/"
+            self.directory = str(scene_take(context.scene).paths.export / "ply") + "/"
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
         from ..addon.point_cloud import SCENE_FRAME_OFFSET
         from ..core.cloud_store import finished_frames
-        from ..core.reconstruct_job import clouds_dir
 
         state = context.scene.chutescope_export
         try:
             take = scene_take(context.scene)
         except ChuteScopeError as exc:
             return fail(self, state, str(exc))
-        src = clouds_dir(take)
+        src = take.paths.clouds
         frames = finished_frames(src) if src.is_dir() else []
         if self.current_frame_only:
             k = context.scene.frame_current - SCENE_FRAME_OFFSET
@@ -50,11 +49,10 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
             which = f"frame set {context.scene.frame_current - SCENE_FRAME_OFFSET}" if self.current_frame_only \
                 else "any frame set"
             return fail(self, state, f"no reconstructed clouds for {which} in {src}; run Reconstruct first")
-        out_dir = bpy.path.abspath(self.directory) if self.directory else str(take.analysis_dir / "export" / "ply")
-        world = f"camera 1 ({take.camera_names[0]}) of {take.calibration.name}, metres"
+        out_dir = bpy.path.abspath(self.directory) if self.directory else str(take.paths.export / "ply")
         self._tracker = JobProgress()
         state.status, state.message, state.progress, state.folder = "running", "", "", out_dir
-        return self.start_job(context, Job(job_entries.export_clouds, str(src), out_dir, frames, world,
+        return self.start_job(context, Job(run_job_at, "export", str(take.file), {"out_dir": out_dir, "frames": frames},
                                            on_progress=self._tracker))
 
     def finish_job(self, context, job):
@@ -64,7 +62,7 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
         if outcome is not None:
             return outcome
         state.status = "done"
-        state.message = f"{len(job.result)} PLY files written to {state.folder}"
+        state.message = f"{len(job.result['files'])} PLY files written to {state.folder}"
         self.report({"INFO"}, state.message)
         return {"FINISHED"}
 

@@ -12,8 +12,8 @@ import numpy as np
 from ..addon.job_operator import JobProgress, ModalJobOperator, error_text, fail, job_failed, step_running
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
-from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
+from ..core.jobs import run_job_at
 
 _MESH_CACHE: dict = {}   # (path, mtime, units) -> SurfaceMesh: a moved comparison re-reads nothing
 
@@ -69,7 +69,8 @@ class CHUTESCOPE_OT_overlay_fea(ModalJobOperator, bpy.types.Operator):
             return fail(self, state, str(exc))
         mesh_path = bpy.path.abspath(state.mesh_path.strip())
         self._tracker = JobProgress()
-        job = Job(job_entries.fea_overlay, str(take.file), mesh_path, state.units, state.align, self.kind,
+        job = Job(run_job_at, "fea-overlay", str(take.file),
+                  {"mesh": mesh_path, "units": state.units, "align": state.align, "kind": self.kind},
                   on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)

@@ -9,8 +9,8 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
-from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
+from ..core.jobs import run_job_at
 
 REPORT_FILE = "report.html"   # core/report.py REPORT_FILE, under TAKE/analysis/
 
@@ -49,7 +49,7 @@ def import_products(operator, context, take) -> set:
         if name in tables:
             done.append(f"{label} {_count(tables[name], column)} frames")
     done.append(f"{len(contours)} skirt contours")
-    report = take.analysis_dir / REPORT_FILE
+    report = take.paths.report
     state.report_path = str(report) if report.is_file() else ""
     state.status, state.message = "done", "Imported " + "; ".join(done + notes)
     operator.report({"INFO"}, state.message)
@@ -99,7 +99,7 @@ class CHUTESCOPE_OT_run_products(TakeOperator, ModalJobOperator, bpy.types.Opera
         except ChuteScopeError as exc:
             return fail(self, state, str(exc))
         self._tracker = JobProgress()
-        job = Job(job_entries.products, str(take.file), config, on_progress=self._tracker)
+        job = Job(run_job_at, "products", str(take.file), {"canopy": config}, on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)
 

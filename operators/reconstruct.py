@@ -5,8 +5,8 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
-from ..core import job_entries
 from ..core.errors import ChuteScopeError
+from ..core.jobs import run_job_at
 
 
 def import_clouds(operator, context, take) -> set:
@@ -44,9 +44,8 @@ class LiveClouds:
     last = None   # the latest run's, for its figures
 
     def __init__(self, take):
-        from ..core.reconstruct_job import clouds_dir
 
-        self.clouds_dir = clouds_dir(take)
+        self.clouds_dir = take.paths.clouds
         self.take_root = take.root
         self.shown = None
         self.next_check = 0.0
@@ -114,8 +113,8 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
         workers = job_workers(state.workers, prefs)
         self._tracker = JobProgress()
         self._live = LiveClouds.last = LiveClouds(take)
-        job = Job(job_entries.reconstruct, str(take.root), frames, workers, prefs.scheduler or None, config,
-                  on_progress=self._tracker)
+        config.frames, config.workers, config.scheduler = frames, workers, prefs.scheduler or None
+        job = Job(run_job_at, "reconstruct", str(take.file), config, on_progress=self._tracker)
         state.status, state.message, state.progress = "running", "", ""
         return self.start_job(context, job)
 

@@ -7,8 +7,8 @@ import bpy
 from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, error_text, fail, job_failed
 from ..addon.jobs import Job
 from ..addon.take_cache import scene_take
-from ..core import job_entries
 from ..core.errors import ChuteScopeError, InputError
+from ..core.jobs import run_job_at
 
 VENT = "vent"
 BODIES = ("canopy", "payload")
@@ -21,11 +21,11 @@ def _ok_frames(track) -> int:
 
 def import_tracks(operator, context, take) -> set:
     """Empties from TAKE/analysis/tracks: vent.csv (raw and smooth) and every hand_*.csv."""
-    from ..addon.track_empties import build_track_empties, HAND_PREFIX, tracks_dir
+    from ..addon.track_empties import build_track_empties, HAND_PREFIX
     from ..core.track_files import read_track_csv
 
     state = context.scene.chutescope_tracking
-    folder = tracks_dir(take)
+    folder = take.paths.tracks
     vent_file = folder / f"{VENT}.csv"
     hand_files = sorted(folder.glob("hand_*.csv")) if folder.is_dir() else []
     body_files = [folder / f"{b}.csv" for b in BODIES if (folder / f"{b}.csv").is_file()]
@@ -143,7 +143,9 @@ class CHUTESCOPE_OT_track_vent(_TrackingJob, bpy.types.Operator):
         start = state.start_frame if state.start_frame >= 0 else None
         config = track_config(state)
         config["hints"], start = clip_hints(context.scene, take, start)
-        return Job(job_entries.track_vent, str(take.file), start, config, on_progress=self._tracker)
+        if start is not None:
+            config["start"] = start
+        return Job(run_job_at, "track-vent", str(take.file), config, on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
@@ -157,8 +159,8 @@ class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     def make_job(self, context, take, state):
         start = state.start_frame if state.start_frame >= 0 else None
         # the panel's gate is the vent's (1 px default); ground cameras' pointing noise needs more
-        return Job(job_entries.track_system, str(take.file), start, max(float(state.max_reproj_px), 3.0),
-                   on_progress=self._tracker)
+        return Job(run_job_at, "track-system", str(take.file),
+                   {"middle": start, "max_reproj_px": max(float(state.max_reproj_px), 3.0)}, on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
@@ -179,7 +181,7 @@ class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
         return True
 
     def make_job(self, context, take, state):
-        return Job(job_entries.track_canopy_relative, str(take.file), on_progress=self._tracker)
+        return Job(run_job_at, "track-canopy-relative", str(take.file), {}, on_progress=self._tracker)
 
 
 class CHUTESCOPE_OT_import_tracks(TakeOperator, bpy.types.Operator):
@@ -208,13 +210,12 @@ class CHUTESCOPE_OT_push_vent_to_clips(TakeOperator, bpy.types.Operator):
 
     def execute(self, context):
         from ..addon.clip_tracks import push_track_to_clips, take_clips
-        from ..addon.track_empties import tracks_dir
         from ..core.track_files import read_track_2d_csv
 
         state = context.scene.chutescope_tracking
         try:
             take = scene_take(context.scene)
-            tracks = read_track_2d_csv(tracks_dir(take) / f"{VENT}_2d.csv")
+            tracks = read_track_2d_csv(take.paths.tracks / f"{VENT}_2d.csv")
             clips = take_clips(context.scene)
             if not clips:
                 raise InputError("the take's cameras have no footage clips",

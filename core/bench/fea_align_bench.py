@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..take_paths import TakePaths
 
 
 def _frames(text: str) -> list[int]:
@@ -114,14 +115,14 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
 
     root = Path(root)
     truth = Truth(root)
-    track, track_pivot = read_vent_track(root / "analysis")
+    track, track_pivot = read_vent_track(TakePaths.of(root).analysis)
     if track is None:
-        raise InputError("the take has no vent track", path=root / "analysis" / "tracks",
+        raise InputError("the take has no vent track", path=TakePaths.of(root).tracks,
                          fix=f"run `bin/chutescope track {root} --target vent`")
     vents = {int(k): track.xyz_smooth[i] for i, k in enumerate(track.frame)}
     piv = np.asarray(pivot if pivot is not None else truth.confluence, float)
     rig, rig_source = reconstruction_rig(root)
-    clouds = root / "analysis" / "clouds"
+    clouds = TakePaths.of(root).clouds
     frames = [k for k in frames if frame_file(clouds, k).is_file() and k in truth.motion]
     from ..fea_job import POOL
 

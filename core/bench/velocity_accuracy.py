@@ -100,7 +100,7 @@ def _pair(args, take, true_rig, plane_R, fps: float, k: int, vent_track) -> dict
     if int(round(fs_b.time_s * fps)) != slot + 1:
         raise InputError(f"frame sets {k} and {k + 1} are not consecutive slots", path=take.root, frame=k)
     dt = fs_b.time_s - fs_a.time_s
-    clouds_dir = take.analysis_dir / "clouds"
+    clouds_dir = take.paths.clouds
     ca = read_frame_clouds(frame_file(clouds_dir, k)).clouds[args.cloud]
     cb = read_frame_clouds(frame_file(clouds_dir, k + 1)).clouds[args.cloud]
     keep_a = _prethreshold(ca, args.depth_mad)

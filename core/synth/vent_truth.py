@@ -18,6 +18,7 @@ import numpy as np
 from ..rig_io import load_rig
 from . import dgb_canopy as dgb
 from .uplook import Motion, _Scene, vehicle_to_world
+from ..take_paths import TakePaths
 
 
 @dataclass
@@ -92,7 +93,7 @@ def vent_track_accuracy(take_root: str | Path, tracks_dir: str | Path | None = N
     from ..track_files import read_track_2d_csv, read_track_csv
 
     root = Path(take_root)
-    tdir = Path(tracks_dir) if tracks_dir else root / "analysis" / "tracks"
+    tdir = Path(tracks_dir) if tracks_dir else TakePaths.of(root).tracks
     track = read_track_csv(tdir / "vent.csv")
     views2d = read_track_2d_csv(tdir / "vent_2d.csv")
     vv = vent_views(root)

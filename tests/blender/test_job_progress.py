@@ -19,10 +19,11 @@ def test_each_stage_has_its_own_rate(monkeypatch):
     assert progress.text == "4/40 frames, 2 frames/s, 18 s left"
 
 
-def test_batches_without_a_total_are_counted():
+def test_the_stage_and_failures_are_shown():
     from chutescope.addon.job_operator import JobProgress
 
     progress = JobProgress()
-    progress(12)
-    progress(8)
-    assert progress.text == "20 frames done"
+    progress(1, 8, stage="area", frame=3)
+    assert progress.text == "1/8 frames (area)"
+    progress(2, 8, stage="area", frame=4, failed=True)
+    assert progress.text.startswith("2/8 frames") and progress.text.endswith(", 1 failed (area)")

@@ -323,7 +323,13 @@ def fake_reconstruct_job(monkeypatch):
 
     module = types.ModuleType("chutescope.core.reconstruct_job")
     module.run_reconstruction = run_reconstruction
-    module.ReconstructConfig, module.clouds_dir = reconstruct_job.ReconstructConfig, reconstruct_job.clouds_dir
+    module.ReconstructConfig = module.Config = reconstruct_job.ReconstructConfig
+
+    def run_job(take, config, progress=None):   # core.jobs' entry
+        return run_reconstruction(str(take.root), frames=config.frames, workers=config.workers,
+                                  scheduler=config.scheduler, config=config, progress=progress)
+
+    module.run = run_job
     monkeypatch.setitem(sys.modules, "chutescope.core.reconstruct_job", module)
     return calls
 

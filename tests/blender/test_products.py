@@ -515,6 +515,7 @@ def _fake_products_job(monkeypatch, run):
             return cls(dict(d))
 
     module.ProductsConfig, module.run_products = ProductsConfig, run
+    module.Config, module.run = ProductsConfig, run   # core.jobs' entry
     monkeypatch.setitem(sys.modules, "chutescope.core.products_job", module)
 
 
@@ -523,7 +524,7 @@ def test_compute_products_passes_the_settings_and_imports_the_result(scene, smal
 
     def run_products(take, config, progress=None):
         calls.append((take.root, config.d))
-        progress(1, 2, "area frame 0")
+        progress(1, 2, stage="area", frame=0)
         write_products(take)
         report = take.analysis_dir / "report.html"
         report.write_text("<html></html>")

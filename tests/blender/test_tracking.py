@@ -406,6 +406,11 @@ def _fake_track_job(monkeypatch, run):
             return cls(dict(d))
 
     module.TrackConfig, module.run_tracking = TrackConfig, run
+
+    def run_job(take, config, progress=None):   # core.jobs' entry: the start travels in the config
+        return run(take, target="vent", start=config.d.pop("start", None), config=config, progress=progress)
+
+    module.Config, module.run = TrackConfig, run_job
     monkeypatch.setitem(sys.modules, "chutescope.core.track_job", module)
 
 

@@ -189,13 +189,13 @@ def test_take_without_red_gives_statuses_not_a_crash(small, tmp_path):
     for f in sorted((root / "footage" / "up").glob("*.png")):
         cv2.imwrite(str(f), _paint_out(cv2.imread(str(f)), "red"))
     calls = []
-    s = run_canopy_relative(root, progress=lambda *a: calls.append(a))
+    s = run_canopy_relative(root, progress=lambda *a, **k: calls.append(a + (k,)))
     assert s["counts"] == {cc.NO_RED: SMALL["n_frames"]}
     got = rows(root / "analysis" / "tracks" / "canopy_relative.csv")
     assert all(r["status"] == cc.NO_RED and r["twist_deg"] == "" and r["u_px"] == "" for r in got)
-    # progress as core.track_job calls it: (done, total, frame set, dict), once per frame set
+    # progress in core.jobs' shape: (done, total, frame=frame set, failed=...), once per frame set
     assert [c[0] for c in calls] == list(range(1, SMALL["n_frames"] + 1))
-    assert all(c[1] == SMALL["n_frames"] and isinstance(c[3], dict) for c in calls)
+    assert all(c[1] == SMALL["n_frames"] and c[2]["failed"] and "frame" in c[2] for c in calls)
 
 
 def test_take_without_payload_camera_or_distance(small, tmp_path):

@@ -158,11 +158,11 @@ def test_workers_that_always_die_stop_the_run(tmp_path):
 def test_progress_callback_counts(tmp_path):
     calls = []
     s = run_frames(WriteFrame(str(tmp_path), fail_on=(2,)), [0, 1, 2, 3, 4, 5, 3], workers=1,
-                   is_done=lambda f: f == 0, progress=lambda *a: calls.append(a))
+                   is_done=lambda f: f == 0, progress=lambda *a, **k: calls.append(a + (k,)))
     assert (s.total, s.skipped, s.done, len(s.failed)) == (6, 1, 4, 1)
-    assert calls[0] == (0, 5, None, None)
-    assert [c[:3] for c in calls[1:]] == [(1, 5, 1), (2, 5, 2), (3, 5, 3), (4, 5, 4), (5, 5, 5)]
-    assert calls[2][3] is None and calls[1][3] == s.results[1]
+    assert calls[0] == (0, 5, {})
+    assert [c[:2] + (c[2]["frame"],) for c in calls[1:]] == [(1, 5, 1), (2, 5, 2), (3, 5, 3), (4, 5, 4), (5, 5, 5)]
+    assert calls[2][2]["failed"] and not calls[1][2]["failed"]
     assert "4 done, 1 skipped, 1 failed of 6" in s.describe()
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from chutescope.core.frame_runner import run_frames
-from chutescope.core.job_entries import track_canopy_relative
+from chutescope.core.jobs import run_job_at
 from chutescope.core.job_process import Cancelled, ProcessJob
 from chutescope.core.timebase import blender_fps
 
@@ -35,7 +35,7 @@ def test_result_and_progress_come_back_from_the_job_process():
 
 
 def test_an_error_in_the_job_comes_back_with_its_message(tmp_path):
-    job = _wait(ProcessJob(track_canopy_relative, str(tmp_path / "nowhere" / "take.toml")).start())
+    job = _wait(ProcessJob(run_job_at, "track-canopy-relative", str(tmp_path / "nowhere" / "take.toml")).start())
     assert job.result is None and "nowhere" in str(job.error)
     assert job.remote_traceback  # for the console
 

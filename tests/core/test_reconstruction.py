@@ -689,13 +689,13 @@ def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(
     1-sigma is below FIT_WEAK_MAX_STD_DEG. (No lines in view: painting them over is turned off.)"""
     import tomllib
 
-    from chutescope.core.reconstruct_job import ReconstructConfig, pose_dir, run_reconstruction
+    from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
 
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=24, drops_per_camera=0,
                             suspension_lines=False).parent
     config = ReconstructConfig(pose_frames=24, pose_suppress_lines=False)
     result = run_reconstruction(root, frames="0:24", workers=2, config=config)
-    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["finest_octave"]
     drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
     err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
@@ -717,14 +717,14 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     import tomllib
 
     from chutescope.core.flat_field import compute_flat_fields
-    from chutescope.core.reconstruct_job import ReconstructConfig, pose_dir, run_reconstruction
+    from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
 
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=40, drops_per_camera=0).parent
     compute_flat_fields(load_take(root))
     held_config = ReconstructConfig(fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False,
                                     pose_coarse_to_fine=False)
     result = run_reconstruction(root, workers=2, config=held_config)
-    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["flat_field"]
     drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
     names = [c["name"] for c in report["corrections"][1:]]
@@ -746,7 +746,7 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     # per-axis error is 0.019 deg on this take, 0.021 deg matched with the wide gate at once);
     # fitted from every keypoint it was 9 sigma off (the free estimate printed above)
     result = run_reconstruction(root, workers=2, config=ReconstructConfig())
-    report = json.loads((pose_dir(load_take(root)) / "report.json").read_text())
+    report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["computed_again_because"] == ["coarse_to_fine", "finest_octave", "fit_weak",
                                                                    "options_sha", "suppress_lines"]
     err = np.array([c[f"{a}_deg"] + drift[c["name"]][f"{a}_deg"] for c in report["corrections"][1:]
