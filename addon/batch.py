@@ -9,8 +9,9 @@ import bpy
 from ..core.take import load_take
 
 
-def build_blend(take_path: str | Path, blend_path: str | Path, *, footage: bool = True) -> dict:
-    """Build the take's scene in a fresh file and save it to blend_path (written atomically)."""
+def build_blend(take_path: str | Path, blend_path: str | Path, *, footage: bool = True, results: bool = False) -> dict:
+    """Build the take's scene in a fresh file and save it to blend_path (written atomically);
+    with `results`, the take's results on disk too (clouds, track empties, product keys)."""
     from .. import register, unregister
     from .scene_builder import build_take_scene
 
@@ -22,6 +23,7 @@ def build_blend(take_path: str | Path, blend_path: str | Path, *, footage: bool 
         register()
     try:
         built = build_take_scene(take, bpy.context.scene, footage=footage)
+        built["imported"] = import_results(bpy.context.scene, take, built["notes"]) if results else []
         blend_path = Path(blend_path).resolve()
         blend_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = blend_path.with_name(f".{blend_path.stem}.partial.blend")
@@ -31,4 +33,33 @@ def build_blend(take_path: str | Path, blend_path: str | Path, *, footage: bool 
         if not registered:
             unregister()
     return {"blend": blend_path, "cameras": list(built["cameras"]), "n_sets": built["time_base"]["n_sets"],
-            "notes": built["notes"]}
+            "notes": built["notes"], "imported": built["imported"]}
+
+
+def import_results(scene, take, notes: list) -> list[str]:
+    """Whatever results the take has on disk, into the scene: the animated clouds, the track
+    empties, the product keys and skirt curves. A result that is missing or unreadable is a note,
+    and the others still come in."""
+    from ..core.errors import ChuteScopeError
+    from .point_cloud import import_take_clouds
+    from .product_keys import import_take_products
+    from .track_empties import import_take_tracks
+
+    imported = []
+    steps = (("clouds", take.paths.clouds, lambda: [", ".join(import_take_clouds(take.root, scene=scene))]),
+             ("tracks", take.paths.tracks, lambda: _with_notes(import_take_tracks(scene, take), notes)),
+             ("products", take.paths.products, lambda: import_take_products(scene, take)))
+    for what, folder, run in steps:
+        if not folder.is_dir():
+            continue
+        try:
+            imported += [f"{what}: {line}" for line in run()]
+        except ChuteScopeError as exc:
+            notes.append(f"{what} not imported: {exc}")
+    return imported
+
+
+def _with_notes(done_and_warnings, notes: list) -> list[str]:
+    done, warnings = done_and_warnings
+    notes.extend(warnings)
+    return done

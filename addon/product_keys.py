@@ -122,13 +122,30 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("skirt_n_points", "skirt", "n_points", "", "Rim points the skirt contour is fitted to",
             integer=True, precision=0),
 )
-CHANNEL_BY_PROP = {c.prop: c for c in CHANNELS}
+# the ground cameras' system products (core.system_products_job)
+SYSTEM_CHANNELS: tuple[Channel, ...] = (
+    Channel("plumb_deg", "system", "plumb_deg", "°",
+            "Plumb angle: the canopy-payload line from the vertical, degrees", soft_max=90.0),
+    Channel("system_distance_m", "system", "distance_m", "m", "Canopy to payload distance, metres", "DISTANCE"),
+    Channel("canopy_aoa_deg", "system", "canopy_aoa_deg", "°", "Canopy angle of attack, degrees",
+            nonnegative=False),
+    Channel("payload_aoa_deg", "system", "payload_aoa_deg", "°", "Payload angle of attack, degrees",
+            nonnegative=False),
+    Channel("canopy_airspeed_m_s", "system", "canopy_airspeed_m_s", "m/s", "Canopy airspeed, metres per second",
+            "VELOCITY"),
+    Channel("payload_airspeed_m_s", "system", "payload_airspeed_m_s", "m/s", "Payload airspeed, metres per second",
+            "VELOCITY"),
+)
+KEYED_CHANNELS = CHANNELS + SYSTEM_CHANNELS
+CHANNEL_BY_PROP = {c.prop: c for c in KEYED_CHANNELS}
 
 # table -> file name under products/, and whether its rows carry a status column
 TABLES = {"area": ("area.csv", True), "tilt": ("tilt.csv", False), "velocity_klt": ("velocity_klt.csv", False),
-          "velocity_cpd": ("velocity_cpd.csv", False), "skirt": ("skirt.csv", True)}
+          "velocity_cpd": ("velocity_cpd.csv", False), "skirt": ("skirt.csv", True), "system": ("system.csv", True)}
 GROUPS = {"area": "Area", "tilt": "Tilt", "velocity_klt": "Velocity KLT", "velocity_cpd": "Velocity CPD",
-          "skirt": "Skirt"}
+          "skirt": "Skirt", "system": "System"}
+CANOPY_TABLES = ("area", "tilt", "velocity_klt", "velocity_cpd", "skirt")   # a missing one is noted
+SYSTEM_TABLES = ("system",)                                                 # ground cameras' takes only
 
 
 def key_offset(table: str, span: int = 1) -> float:
@@ -245,9 +262,10 @@ def read_products(folder: str | Path) -> tuple[dict[str, ProductTable], list[str
     for table, (file_name, has_status) in TABLES.items():
         path = folder / file_name
         if not path.is_file():
-            notes.append(f"no {file_name}")
+            if table in CANOPY_TABLES and not any((folder / TABLES[t][0]).is_file() for t in SYSTEM_TABLES):
+                notes.append(f"no {file_name}")
             continue
-        columns = list(dict.fromkeys(c.column for c in CHANNELS if c.table == table))
+        columns = list(dict.fromkeys(c.column for c in KEYED_CHANNELS if c.table == table))
         tables[table] = read_product_csv(path, columns, name=table, has_status=has_status)
         tables[table].key_offset = key_offset(table, spans.get(table, 1))
     if not tables:
@@ -324,7 +342,7 @@ def key_products(scene, tables: dict[str, ProductTable], *, source: str = "") ->
     new_fcurve = _fresh_action(obj, OBJECT_NAME)
     code = _INTERPOLATION["LINEAR"]  # a measured series must not overshoot between frames
     keyed = []
-    for channel in CHANNELS:
+    for channel in KEYED_CHANNELS:
         table = tables.get(channel.table)
         if table is None:
             continue
@@ -394,8 +412,34 @@ def has_table(obj, table: str) -> bool:
 
 def product_values_at(obj, frame: int) -> dict:
     """{prop: value or None} for every channel at the frame, and {table}_status for area, skirt."""
-    out = {c.prop: product_value_at(obj, c.prop, frame) for c in CHANNELS}
+    out = {c.prop: product_value_at(obj, c.prop, frame) for c in KEYED_CHANNELS}
     for table, (_file, has_status) in TABLES.items():
         if has_status:
             out[f"{table}_status"] = product_status_at(obj, table, frame)
     return out
+
+
+def import_take_products(scene, take, *, trailing_frames: int = 1, line_radius: float = 0.0) -> list[str]:
+    """Key the products of TAKE/analysis/products on "ChuteScope Products" and build the skirt
+    curves. Every file is read before anything in the scene changes: a malformed file leaves the
+    earlier import. Returns what was imported, and notes on the tables absent."""
+    from .skirt_curves import build_skirt_curves, read_contours
+
+    folder = take.paths.products
+    tables, notes = read_products(folder)
+    contours = read_contours(folder / "skirt")
+    skirt = tables.get("skirt")
+    times = {int(k): float(t) for k, t in zip(skirt.frame, skirt.time_s)} if skirt is not None else {}
+    key_products(scene, tables, source=str(folder))
+    build_skirt_curves(scene, contours, products_collection(scene), times=times,
+                       trailing_frames=trailing_frames, line_radius=line_radius)
+    done = []
+    for name, column, label in (("area", "area_m2", "area"), ("tilt", "tilt_deg", "tilt"),
+                                ("velocity_klt", "median_speed_m_s", "KLT"),
+                                ("velocity_cpd", "median_speed_m_s", "CPD"), ("skirt", "diameter_m", "skirt"),
+                                ("system", "plumb_deg", "plumb angle")):
+        if name in tables:
+            done.append(f"{label} {int(np.isfinite(tables[name].values[column]).sum())}/{len(tables[name])} frames")
+    if "system" not in tables or contours:
+        done.append(f"{len(contours)} skirt contours")
+    return done + notes

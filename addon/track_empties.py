@@ -230,3 +230,49 @@ def build_relative_empty(scene, take, path) -> tuple[int, int]:
     _store_status(obj, np.asarray(rel.frame, np.int64), list(rel.status))
     return int(ok.sum()), len(rel.frame)
 
+
+VENT, BODIES, RELATIVE_FILE = "vent", ("canopy", "payload"), "canopy_relative.csv"
+
+
+def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
+    """Empties from TAKE/analysis/tracks: vent.csv (raw and smooth), canopy.csv and payload.csv,
+    canopy_relative.csv and every hand_*.csv. Returns (what was imported, warnings); raises
+    InputError when there is no track file at all."""
+    from ..core.errors import ChuteScopeError, InputError
+    from ..core.track_files import read_track_csv
+
+    folder = take.paths.tracks
+    vent_file = folder / f"{VENT}.csv"
+    hand_files = sorted(folder.glob("hand_*.csv")) if folder.is_dir() else []
+    body_files = [folder / f"{b}.csv" for b in BODIES if (folder / f"{b}.csv").is_file()]
+    relative_file = folder / RELATIVE_FILE
+    if not vent_file.is_file() and not hand_files and not body_files and not relative_file.is_file():
+        raise InputError(f"no track files (vent.csv, canopy.csv and payload.csv, {RELATIVE_FILE} or hand_*.csv)",
+                         path=folder, fix="press Track Vent, Track Canopy and Payload or Track Canopy from Payload "
+                                          "(or run `chutescope track TAKE --target ...`)")
+    done, warnings = [], []
+
+    def ok(track) -> str:
+        return f"{int(track.ok.sum())}/{len(track.frame)}"
+
+    if vent_file.is_file():
+        track = read_track_csv(vent_file)
+        built = build_track_empties(scene, take, track, VENT)
+        done.append(f"vent {ok(track)} frames" + ("" if built["smooth"] is not None else " (no smoothed track)"))
+    elif not body_files and not relative_file.is_file():
+        warnings.append(f"file {vent_file}: no vent track yet")
+    for path in body_files:
+        track = read_track_csv(path)
+        build_track_empties(scene, take, track, path.stem)
+        done.append(f"{path.stem} {ok(track)} frames")
+    if relative_file.is_file():
+        try:
+            n_ok, n = build_relative_empty(scene, take, relative_file)
+            done.append(f"canopy relative {n_ok}/{n} frames")
+        except ChuteScopeError as exc:   # the other tracks still come in
+            warnings.append(str(exc))
+    for path in hand_files:
+        track = read_track_csv(path)
+        build_track_empties(scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
+        done.append(f"{path.stem[len('hand_'):]} {ok(track)}")
+    return done, warnings

@@ -190,14 +190,17 @@ def cmd_blend(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """The main job on the built-in demo take: synthesize it, check the time base against
-    its truth, and build the Blender scene."""
+    """The main job on the built-in demo take: synthesize it, check the time base against its
+    truth, run every step its kind calls for, and build the Blender scene with the results."""
+    import time
+
     import numpy as np
 
     from ..addon.batch import build_blend
     from ..core.synth.uplook import make_uplook_take
     from ..core.take import load_take
 
+    t0 = time.monotonic()
     out = Path(args.dir)
     take_dir = out / "take"
     if not (take_dir / "take.toml").is_file():
@@ -214,8 +217,67 @@ def cmd_demo(args) -> int:
         true = {(str(r["camera"]), int(r["slot"])) for r in rows}
         print(f"resequencing: {len(found & true)}/{len(true)} dropped frames recovered, "
               f"{len(found - true)} false detections")
-    result = build_blend(take_dir, out / "scene.blend")
+    failed = None
+    if not args.no_run:
+        try:
+            _run_steps(take, until=None, start=None)
+        except ChuteScopeError as exc:   # the scene is still built with what the steps before made
+            failed = exc
+            print(f"chutescope: error: {exc}", file=sys.stderr)
+    result = build_blend(take_dir, out / "scene.blend", results=True)
     print(f"wrote {result['blend']}: {len(result['cameras'])} cameras with footage, {result['n_sets']} frame sets")
+    for line in result["imported"]:
+        print(f"  {line}")
+    for note in result["notes"]:
+        print(f"  note: {note}")
+    if take.paths.report.is_file():
+        print(f"report: {take.paths.report}")
+    print(f"demo took {time.monotonic() - t0:.0f} s")
+    return 1 if failed else 0
+
+
+# ---- the pipeline ----------------------------------------------------------------------
+def _step_line(name: str, s) -> str:
+    """One line on what a pipeline step did."""
+    if not isinstance(s, dict):
+        return f"{name}: done"
+    if name == "reconstruct":
+        return (f"{name}: {s['frames_done']} frame sets reconstructed, {s['frames_skipped']} already finished, "
+                f"{len(s['frames_failed'])} failed; pose correction {s['pose_correction'].get('status')}")
+    if name in ("track-vent",):
+        return f"{name}: {s['frames_ok']} of {s['frame_sets']} frame sets triangulated"
+    if name == "track-system":
+        return name + ": " + ", ".join(f"{b} {v['frames_ok']} of {s['frame_sets']}" for b, v in s["bodies"].items())
+    if name == "track-canopy-relative":
+        return f"{name}: " + ", ".join(f"{k} {v}" for k, v in sorted(s.get("counts", {}).items()))
+    if name == "canopy-products":
+        a = s["products"]["area"]
+        return (f"{name}: area in {a['frames_ok']} of {len(s['frames'])} frame sets, median "
+                f"{a['area_m2'].get('median', float('nan')):.2f} m^2")
+    if name == "system-products":
+        return f"{name}: {s['frames_ok']} of {s['frame_sets']} frame sets with canopy and payload"
+    if name == "fea":
+        return f"{name}: {len(s['frames'])} frame sets compared, RMS {s['window']['rms_m']:.4f} m"
+    if name == "report":
+        return f"{name}: {s['report']}"
+    return f"{name}: done"
+
+
+def _run_steps(take, *, until, start) -> dict:
+    from ..core.frame_runner import ConsoleProgress
+    from ..core.jobs import pipeline_steps, run_pipeline, take_kind
+
+    print(f"{take_kind(take)} take: " + " -> ".join(pipeline_steps(take)))
+    with ConsoleProgress("run", unit="step") as progress:
+        return run_pipeline(take, until=until, start=start, progress=progress,
+                            on_step=lambda name, s: print(_step_line(name, s), flush=True))
+
+
+def cmd_run(args) -> int:
+    from ..core.take import load_take
+
+    take = load_take(args.take)
+    _run_steps(take, until=args.until, start=args.start)
     return 0
 
 
@@ -913,13 +975,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_dist_parser(sub)
 
-    demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, build the scene")
+    demo = sub.add_parser("demo", help="main job on the built-in synthetic take: synthesize, check, run every step, build the scene with the results")
     demo.add_argument("dir", nargs="?", default="demo", help="output folder (default ./demo)")
     demo.add_argument("--width", type=int, default=480)
     demo.add_argument("--height", type=int, default=300)
     demo.add_argument("--frames", type=int, default=40)
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--no-run", action="store_true", help="only synthesize the take and build the scene")
     demo.set_defaults(func=cmd_demo)
+
+    run = sub.add_parser("run", help="every step the take calls for, in order (resumable)",
+                         description="Run every job the take's kind calls for, in order: uplook cameras: reconstruct "
+                                     "(pose correction and clouds), track-vent, canopy-products, fea (when take.toml "
+                                     "names a [fea] mesh), report; ground gimbal cameras: track-system, "
+                                     "system-products, report; the payload's upward camera: track-canopy-relative, "
+                                     "canopy-relative-products, report. Each step keeps what it finished: a run "
+                                     "again resumes.")
+    run.add_argument("take", help="take folder or take.toml")
+    run.add_argument("--until", metavar="STEP", help="stop after this step")
+    run.add_argument("--from", dest="start", metavar="STEP", help="start at this step")
+    run.set_defaults(func=cmd_run)
     return p
 
 

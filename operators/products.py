@@ -15,43 +15,22 @@ from ..core.jobs import run_job_at
 REPORT_FILE = "report.html"   # core/report.py REPORT_FILE, under TAKE/analysis/
 
 
-def _count(table, column: str) -> str:
-    import numpy as np
-
-    return f"{int(np.isfinite(table.values[column]).sum())}/{len(table)}"
-
-
 def import_products(operator, context, take) -> set:
-    """Key the products of TAKE/analysis/products and build the skirt curves. Every file is
-    read before anything in the scene changes: a malformed file leaves the earlier import."""
-    from ..addon.product_keys import key_products, products_collection, products_folder, read_products
-    from ..addon.skirt_curves import build_skirt_curves, read_contours
+    """Key the products of TAKE/analysis/products and build the skirt curves
+    (addon.product_keys.import_take_products), reported."""
+    from ..addon.product_keys import import_take_products
 
-    scene = context.scene
-    state = scene.chutescope_products
-    folder = products_folder(take)
+    state = context.scene.chutescope_products
     try:
-        tables, notes = read_products(folder)
-        contours = read_contours(folder / "skirt")
-        skirt = tables.get("skirt")
-        times = {int(k): float(t) for k, t in zip(skirt.frame, skirt.time_s)} if skirt is not None else {}
-        key_products(scene, tables, source=str(folder))
-        build_skirt_curves(scene, contours, products_collection(scene), times=times,
-                           trailing_frames=state.skirt_trailing_frames, line_radius=state.skirt_line_radius)
+        done = import_take_products(context.scene, take, trailing_frames=state.skirt_trailing_frames,
+                                    line_radius=state.skirt_line_radius)
     except ChuteScopeError as exc:
         return fail(operator, state, str(exc))
     except Exception as exc:  # never a traceback pop-up: report and keep Blender running
         return fail(operator, state, error_text(exc), "Import Products failed: ")
-    done = []
-    for name, column, label in (("area", "area_m2", "area"), ("tilt", "tilt_deg", "tilt"),
-                                ("velocity_klt", "median_speed_m_s", "KLT"),
-                                ("velocity_cpd", "median_speed_m_s", "CPD"), ("skirt", "diameter_m", "skirt")):
-        if name in tables:
-            done.append(f"{label} {_count(tables[name], column)} frames")
-    done.append(f"{len(contours)} skirt contours")
     report = take.paths.report
     state.report_path = str(report) if report.is_file() else ""
-    state.status, state.message = "done", "Imported " + "; ".join(done + notes)
+    state.status, state.message = "done", "Imported " + "; ".join(done)
     operator.report({"INFO"}, state.message)
     return {"FINISHED"}
 

@@ -10,60 +10,22 @@ from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError, InputError
 from ..core.jobs import run_job_at
 
-VENT = "vent"
-BODIES = ("canopy", "payload")
-RELATIVE_FILE = "canopy_relative.csv"
-
-
-def _ok_frames(track) -> int:
-    return int(track.ok.sum())
+from ..addon.track_empties import VENT
 
 
 def import_tracks(operator, context, take) -> set:
-    """Empties from TAKE/analysis/tracks: vent.csv (raw and smooth) and every hand_*.csv."""
-    from ..addon.track_empties import build_track_empties, HAND_PREFIX
-    from ..core.track_files import read_track_csv
+    """Empties from TAKE/analysis/tracks (addon.track_empties.import_take_tracks), reported."""
+    from ..addon.track_empties import import_take_tracks
 
     state = context.scene.chutescope_tracking
-    folder = take.paths.tracks
-    vent_file = folder / f"{VENT}.csv"
-    hand_files = sorted(folder.glob("hand_*.csv")) if folder.is_dir() else []
-    body_files = [folder / f"{b}.csv" for b in BODIES if (folder / f"{b}.csv").is_file()]
-    relative_file = folder / RELATIVE_FILE
-    if not vent_file.is_file() and not hand_files and not body_files and not relative_file.is_file():
-        return fail(operator, state, str(InputError(
-            f"no track files (vent.csv, canopy.csv and payload.csv, {RELATIVE_FILE} or hand_*.csv)", path=folder,
-            fix="press Track Vent, Track Canopy and Payload or Track Canopy from Payload (or run "
-                "`chutescope track TAKE --target ...`)")))
-    done = []
     try:
-        if vent_file.is_file():
-            track = read_track_csv(vent_file)
-            built = build_track_empties(context.scene, take, track, VENT)
-            done.append(f"vent {_ok_frames(track)}/{len(track.frame)} frames"
-                        + ("" if built["smooth"] is not None else " (no smoothed track)"))
-        elif not body_files and not relative_file.is_file():
-            operator.report({"WARNING"}, f"file {vent_file}: no vent track yet")
-        for path in body_files:
-            track = read_track_csv(path)
-            build_track_empties(context.scene, take, track, path.stem)
-            done.append(f"{path.stem} {_ok_frames(track)}/{len(track.frame)} frames")
-        if relative_file.is_file():
-            from ..addon.track_empties import build_relative_empty
-
-            try:
-                n_ok, n = build_relative_empty(context.scene, take, relative_file)
-                done.append(f"canopy relative {n_ok}/{n} frames")
-            except ChuteScopeError as exc:   # the other tracks still come in
-                operator.report({"WARNING"}, str(exc))
-        for path in hand_files:
-            track = read_track_csv(path)
-            build_track_empties(context.scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
-            done.append(f"{path.stem[len('hand_'):]} {_ok_frames(track)}/{len(track.frame)}")
+        done, warnings = import_take_tracks(context.scene, take)
     except ChuteScopeError as exc:
         return fail(operator, state, str(exc))
     except Exception as exc:  # never a traceback pop-up: report and keep Blender running
         return fail(operator, state, error_text(exc), "Import Tracks failed: ")
+    for warning in warnings:
+        operator.report({"WARNING"}, warning)
     state.status, state.message = "done", "Imported " + "; ".join(done)
     operator.report({"INFO"}, state.message)
     return {"FINISHED"}

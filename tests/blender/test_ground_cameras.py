@@ -71,6 +71,28 @@ def test_system_tracks_become_empties(ground_scene, ground_take):
     assert np.allclose(values["xyz"], canopy.xyz[k], atol=1e-3)
 
 
+def test_compute_products_on_a_ground_take_writes_the_system_products(ground_scene, ground_take):
+    """Blender's Compute Products runs core.jobs' products, as the CLI does: on ground cameras'
+    tracks that is swing frequency, plumb angle and angle of attack, keyed on the products object."""
+    import csv
+
+    from chutescope.addon.product_keys import product_value_at, products_object
+    from chutescope.core.jobs import run_job
+
+    products = ground_take.analysis_dir / "products"
+    for name in ("system.csv", "swing_frequency.csv"):
+        (products / name).unlink(missing_ok=True)
+    run_job("track-system", ground_take)
+    assert bpy.ops.chutescope.run_products() == {"FINISHED"}
+    assert (products / "system.csv").is_file() and (products / "swing_frequency.csv").is_file()
+    state = ground_scene.chutescope_products
+    assert state.status == "done" and "plumb angle" in state.message
+    rows = list(csv.DictReader(open(products / "system.csv")))
+    row = next(r for r in rows if r["plumb_deg"] not in ("", "nan"))
+    keyed = product_value_at(products_object(ground_scene), "plumb_deg", int(row["frame"]))
+    assert keyed == pytest.approx(float(row["plumb_deg"]), abs=1e-3)
+
+
 @pytest.fixture(scope="module")
 def payload_take(tmp_path_factory):
     from chutescope.core.canopy_relative_job import run_canopy_relative
