@@ -17,10 +17,10 @@ bl_info = {
 
 
 def register():
-    from .addon import register as _register
+    from .registration import register as _register
     _register()
 
 
 def unregister():
-    from .addon import unregister as _unregister
+    from .registration import unregister as _unregister
     _unregister()

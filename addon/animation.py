@@ -10,10 +10,10 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-_INTERPOLATION = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}  # RNA enum values of Keyframe.interpolation
+INTERPOLATION = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}  # RNA enum values of Keyframe.interpolation
 
 
-def _fresh_action(obj: bpy.types.Object, name: str):
+def fresh_action(obj: bpy.types.Object, name: str):
     """A new empty action assigned to obj (the previous one removed when nothing else uses
     it); returns new_fcurve(data_path, index, group)."""
     adt = obj.animation_data or obj.animation_data_create()
@@ -36,7 +36,7 @@ def _fresh_action(obj: bpy.types.Object, name: str):
     return lambda path, index, group: action.fcurves.new(path, index=index, action_group=group)
 
 
-def _key_channel(new_fcurve, data_path: str, index: int, frames: np.ndarray, values: np.ndarray,
+def key_channel(new_fcurve, data_path: str, index: int, frames: np.ndarray, values: np.ndarray,
                  interpolation: int, group: str) -> None:
     keep = np.isfinite(values)
     fc = new_fcurve(data_path, index, group)
@@ -63,22 +63,22 @@ def key_track(obj: bpy.types.Object, frames, location, props: dict | None = None
     location = np.asarray(location, np.float64).reshape(-1, 3)
     if len(location) != len(frames):
         raise ValueError(f"{len(frames)} frames but {len(location)} locations")
-    code = _INTERPOLATION[interpolation]
-    new_fcurve = _fresh_action(obj, action_name or f"{obj.name} track")
+    code = INTERPOLATION[interpolation]
+    new_fcurve = fresh_action(obj, action_name or f"{obj.name} track")
     rejected = ~np.all(np.isfinite(location), axis=1)
     first = location[~rejected][0] if (~rejected).any() else None
     if first is not None:
         obj.location = first.tolist()  # the unanimated value, should the action be removed
     for axis in range(3):
         values = np.where(rejected, np.nan, location[:, axis])
-        _key_channel(new_fcurve, "location", axis, frames, values, code, "Object Transforms")
+        key_channel(new_fcurve, "location", axis, frames, values, code, "Object Transforms")
     for name, values in (props or {}).items():
         values = np.asarray(values, np.float64).ravel()
         if len(values) != len(frames):
             raise ValueError(f"property {name!r}: {len(values)} values for {len(frames)} frames")
         finite = values[np.isfinite(values)]
         obj[name] = float(finite[0]) if len(finite) else 0.0
-        _key_channel(new_fcurve, f'["{name}"]', 0, frames, values, code, "")
+        key_channel(new_fcurve, f'["{name}"]', 0, frames, values, code, "")
     return obj.animation_data.action
 
 
@@ -91,28 +91,28 @@ def key_pose(obj: bpy.types.Object, frames, location, quaternion, props: dict | 
     location = np.asarray(location, np.float64).reshape(-1, 3)
     quaternion = np.asarray(quaternion, np.float64).reshape(-1, 4)
     obj.rotation_mode = "QUATERNION"
-    new_fcurve = _fresh_action(obj, action_name or f"{obj.name} pointing")
-    code = _INTERPOLATION["LINEAR"]
+    new_fcurve = fresh_action(obj, action_name or f"{obj.name} pointing")
+    code = INTERPOLATION["LINEAR"]
     if len(frames):
         obj.location = location[0].tolist()
         obj.rotation_quaternion = quaternion[0].tolist()
     for axis in range(3):
-        _key_channel(new_fcurve, "location", axis, frames, location[:, axis], code, "Object Transforms")
+        key_channel(new_fcurve, "location", axis, frames, location[:, axis], code, "Object Transforms")
     for axis in range(4):
-        _key_channel(new_fcurve, "rotation_quaternion", axis, frames, quaternion[:, axis], code, "Object Transforms")
+        key_channel(new_fcurve, "rotation_quaternion", axis, frames, quaternion[:, axis], code, "Object Transforms")
     for name, (prop_frames, values) in (props or {}).items():
         values = np.asarray(values, np.float64).ravel()
         finite = values[np.isfinite(values)]
         obj[name] = float(finite[0]) if len(finite) else 0.0
-        _key_channel(new_fcurve, f'["{name}"]', 0, np.asarray(prop_frames, np.float64).ravel(), values, code, "")
+        key_channel(new_fcurve, f'["{name}"]', 0, np.asarray(prop_frames, np.float64).ravel(), values, code, "")
 
 
 def key_property(id_block, data_path: str, frames, values, *, action_name: str) -> None:
     """Animate one float property of any ID (e.g. a camera's `lens` for zoom) at scene frames."""
     frames = np.asarray(frames, np.float64).ravel()
     values = np.asarray(values, np.float64).ravel()
-    new_fcurve = _fresh_action(id_block, action_name)
-    _key_channel(new_fcurve, data_path, 0, frames, values, _INTERPOLATION["LINEAR"], "")
+    new_fcurve = fresh_action(id_block, action_name)
+    key_channel(new_fcurve, data_path, 0, frames, values, INTERPOLATION["LINEAR"], "")
 
 
 def fcurve_of(obj: bpy.types.Object, data_path: str, index: int = 0):

@@ -5,7 +5,7 @@
     TAKE/analysis/fea/alignment.json keyed at every compared frame (location, quaternion,
     scale, linear; a frame without an alignment has no key). A series' steps are shown in
     turn by keyed hide_viewport / hide_render (constant): step j at its frames
-    (core/fea_overlay.py series_schedule). A handful of step objects, unlike the ~1000
+    (core/fea/fea_overlay.py series_schedule). A handful of step objects, unlike the ~1000
     contours of addon/skirt_curves.py, so keyed visibility is cheap here. All share the
     semi-transparent material "ChuteScope FEA Surface" (Principled BSDF alpha = the panel's
     Opacity; EEVEE "Blended" render method in 4.2+, the legacy blend_method where it exists;
@@ -27,7 +27,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .animation import _INTERPOLATION, _fresh_action, _key_channel, fcurve_of
+from .animation import INTERPOLATION, fresh_action, key_channel, fcurve_of
 from .geometry_nodes import (attribute_material, attribute_output, colour_points_and_output, geometry_node_group, group_input,
                              frame_points, input_identifiers, named_attribute)
 
@@ -240,16 +240,16 @@ def key_transforms(obj, frames, matrices, *, visible: dict | None = None) -> Non
     obj.rotation_mode = "QUATERNION"
     if len(frames):
         obj.location, obj.rotation_quaternion, obj.scale = loc[0].tolist(), quat[0].tolist(), scale[0].tolist()
-    new_fcurve = _fresh_action(obj, f"{obj.name} FEA placement")
-    linear = _INTERPOLATION["LINEAR"]
+    new_fcurve = fresh_action(obj, f"{obj.name} FEA placement")
+    linear = INTERPOLATION["LINEAR"]
     for data_path, values in (("location", loc), ("rotation_quaternion", quat), ("scale", scale)):
         for axis in range(values.shape[1]):
-            _key_channel(new_fcurve, data_path, axis, frames, values[:, axis], linear, "Object Transforms")
+            key_channel(new_fcurve, data_path, axis, frames, values[:, axis], linear, "Object Transforms")
     if visible:
         vis_frames = np.array(sorted(visible), np.float64)
         hidden = np.array([0.0 if visible[int(k)] else 1.0 for k in vis_frames])
         for data_path in ("hide_viewport", "hide_render"):
-            _key_channel(new_fcurve, data_path, 0, vis_frames, hidden, _INTERPOLATION["CONSTANT"], "Visibility")
+            key_channel(new_fcurve, data_path, 0, vis_frames, hidden, INTERPOLATION["CONSTANT"], "Visibility")
 
 
 def key_transform_at(obj, frame: int, matrix) -> None:
@@ -329,7 +329,7 @@ def build_distance_cloud(frames: dict, range_m: float, coll, *, point_radius: fl
 
 
 def build_fea_overlay(scene, result: dict, *, opacity: float = 0.35, take_path: str = "") -> dict:
-    """The collection "ChuteScope FEA" from core/fea_overlay.prepare_overlay's result (an
+    """The collection "ChuteScope FEA" from core/fea/fea_overlay.prepare_overlay's result (an
     earlier overlay replaced). Returns {"meshes": [objects], "cloud": object}."""
     coll = fea_collection(scene, fresh=True)
     material = surface_material(opacity)
@@ -391,7 +391,7 @@ def update_frame(cloud, frame: int, distances, stats: dict, *, moved: bool = Tru
 
 def overlay_unavailable(context) -> str | None:
     """Why Overlay FEA cannot run now, or None."""
-    from ..core.cloud_store import finished_frames
+    from ..core.reconstruction.cloud_store import finished_frames
     from .job_operator import take_unavailable
     from .take_cache import scene_take
 

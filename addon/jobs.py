@@ -1,10 +1,10 @@
 """Long work off Blender's main thread: each operator's core job (core/job_entries.py) runs in
-its own process (core/job_process.py), polled by a modal operator on a timer; in background
+its own process (core/runtime/job_process.py), polled by a modal operator on a timer; in background
 mode (`blender -b`) the same job runs blocking in Blender's process, since timers never fire
 there. Job processes still there when Blender closes are killed (their finished frames are kept)."""
 import multiprocessing.util
 
-from ..core.job_process import Cancelled, ProcessJob, terminate_running  # noqa: F401  (Cancelled: the operators')
+from ..core.runtime.job_process import Cancelled, ProcessJob, terminate_running  # noqa: F401  (Cancelled: the operators')
 
 _started: list = []
 

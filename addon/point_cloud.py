@@ -29,12 +29,12 @@ from typing import Callable, Iterable
 import bpy
 import numpy as np
 
-from ..core.cloud_store import KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
+from ..core.reconstruction.cloud_store import KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 from ..core.errors import InputError
 from .geometry_nodes import (VIRIDIS_STOPS, attribute_material, attribute_output, colour_points_and_output, geometry_node_group,
                              frame_points, group_input, indexed_value, input_identifiers,
                              named_attribute)
-from ..core.take_paths import TakePaths
+from ..core.footage.take_paths import TakePaths
 
 SCENE_FRAME_OFFSET = 0  # scene frame of take frame set 0 (scene_builder.build_take_scene: frame_start = 0)
 NODE_GROUP_NAME = "ChuteScope Animated Cloud"
@@ -261,7 +261,7 @@ def scene_clouds(scene: bpy.types.Scene) -> list[bpy.types.Object]:
 
 
 def _take_name(take_root: Path) -> str:
-    from ..core.take import TAKE_FILE, load_take
+    from ..core.footage.take import TAKE_FILE, load_take
 
     if (take_root / TAKE_FILE).is_file():
         try:

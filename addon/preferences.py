@@ -9,8 +9,8 @@ from types import SimpleNamespace
 
 import bpy
 
-from ..core.sift_options import SiftOptions
-from ..core.worker_bootstrap import PACKAGE
+from ..core.reconstruction.sift_options import SiftOptions
+from ..core.runtime.worker_bootstrap import PACKAGE
 
 # the add-on's module name: "chutescope" as a legacy add-on, "bl_ext.<repo>.chutescope" as an extension
 ADDON_ID = PACKAGE
@@ -94,7 +94,7 @@ def job_workers(step_workers: int, prefs) -> int | None:
         return step_workers or prefs.workers
     if bpy.app.background:
         return None
-    from ..core.frame_runner import usable_cpus
+    from ..core.runtime.frame_runner import usable_cpus
 
     return max(1, usable_cpus() - 1)
 

@@ -1,4 +1,4 @@
-"""The per-frame data products (TAKE/analysis/products/*.csv, core/products_job.py) keyed as
+"""The per-frame data products (TAKE/analysis/products/*.csv, core/products/products_job.py) keyed as
 custom properties of one empty, "ChuteScope Products" in the collection "ChuteScope
 Products", so that they show in the Graph Editor beside each other and the panel reads the
 current frame's values.
@@ -31,7 +31,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import InputError
-from .animation import _INTERPOLATION, _fresh_action, _key_channel, fcurve_of
+from .animation import INTERPOLATION, fresh_action, key_channel, fcurve_of
 
 OBJECT_NAME = "ChuteScope Products"
 COLLECTION_NAME = "ChuteScope Products"
@@ -122,7 +122,7 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("skirt_n_points", "skirt", "n_points", "", "Rim points the skirt contour is fitted to",
             integer=True, precision=0),
 )
-# the ground cameras' system products (core.system_products_job)
+# the ground cameras' system products (core.products.system_products_job)
 SYSTEM_CHANNELS: tuple[Channel, ...] = (
     Channel("plumb_deg", "system", "plumb_deg", "°",
             "Plumb angle: the canopy-payload line from the vertical, degrees", soft_max=90.0),
@@ -339,8 +339,8 @@ def key_products(scene, tables: dict[str, ProductTable], *, source: str = "") ->
     animation and product properties replaced). Returns the object."""
     obj = _products_empty(scene)
     _clear(obj)
-    new_fcurve = _fresh_action(obj, OBJECT_NAME)
-    code = _INTERPOLATION["LINEAR"]  # a measured series must not overshoot between frames
+    new_fcurve = fresh_action(obj, OBJECT_NAME)
+    code = INTERPOLATION["LINEAR"]  # a measured series must not overshoot between frames
     keyed = []
     for channel in KEYED_CHANNELS:
         table = tables.get(channel.table)
@@ -353,7 +353,7 @@ def key_products(scene, tables: dict[str, ProductTable], *, source: str = "") ->
         obj[channel.prop] = float(finite[0])
         _set_ui(obj, channel)
         frames = table.frame.astype(np.float64) + table.key_offset
-        _key_channel(new_fcurve, f'["{channel.prop}"]', 0, frames, values, code, GROUPS[channel.table])
+        key_channel(new_fcurve, f'["{channel.prop}"]', 0, frames, values, code, GROUPS[channel.table])
         keyed.append(channel.prop)
     for name, table in tables.items():
         if TABLES[name][1]:

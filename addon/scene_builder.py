@@ -4,11 +4,11 @@ from __future__ import annotations
 import bpy
 from mathutils import Matrix
 
-from ..core.aligned_footage import prepare_aligned_footage
-from ..core.blender_camera import blender_camera_params, gimbal_animation
-from ..core.take import Take
+from ..core.footage.aligned_footage import prepare_aligned_footage
+from ..core.geometry.blender_camera import blender_camera_params, gimbal_animation
+from ..core.footage.take import Take
 from .compat import set_principal_point_px, show_behind_the_scene
-from ..core.timebase import blender_fps
+from ..core.footage.timebase import blender_fps
 
 COLLECTION_PREFIX = "ChuteScope "
 

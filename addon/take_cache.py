@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from ..core.take import Take, load_take
+from ..core.footage.take import Take, load_take
 
 _cache: dict[str, tuple[int, Take]] = {}
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core.track_files import Track3D, write_track_csv
-from ..core.track_triangulation import TrackTriangulation, triangulate_track
+from ..core.tracking.track_files import Track3D, write_track_csv
+from ..core.tracking.track_triangulation import TrackTriangulation, triangulate_track
 from .animation import fcurve_of, key_track
 from .clip_tracks import clip_track_observations
 from .scene_builder import COLLECTION_PREFIX
@@ -202,7 +202,7 @@ def build_relative_empty(scene, take, path) -> tuple[int, int]:
     """Empty "canopy relative" from tracks/canopy_relative.csv: located at the canopy centre in
     the world (trailing distance along the upward camera's axis), turned by the twist about it,
     with twist_deg, dx_m and dy_m keyed as properties. Returns (frames measured, frames)."""
-    from ..core.canopy_relative_pose import read_canopy_relative, relative_pose_world
+    from ..core.tracking.canopy_relative_pose import read_canopy_relative, relative_pose_world
     from ..core.errors import InputError
     from .animation import key_pose
 
@@ -239,7 +239,7 @@ def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
     canopy_relative.csv and every hand_*.csv. Returns (what was imported, warnings); raises
     InputError when there is no track file at all."""
     from ..core.errors import ChuteScopeError, InputError
-    from ..core.track_files import read_track_csv
+    from ..core.tracking.track_files import read_track_csv
 
     folder = take.paths.tracks
     vent_file = folder / f"{VENT}.csv"

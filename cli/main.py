@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..core.errors import ChuteScopeError, InputError
-from ..core.take_paths import TakePaths
+from ..core.footage.take_paths import TakePaths
 
 
 def _pairs(values: list[str] | None, option: str, convert=str) -> dict:
@@ -28,7 +28,7 @@ def _pairs(values: list[str] | None, option: str, convert=str) -> dict:
 
 # ---- take ------------------------------------------------------------------------------
 def cmd_take_init(args) -> int:
-    from ..core.take import create_take
+    from ..core.footage.take import create_take
 
     take = create_take(args.dir, calibration=args.calibration, sources=_pairs(args.source, "--source"),
                        timestamps=_pairs(args.timestamps, "--timestamps"), fps=args.fps,
@@ -56,7 +56,7 @@ def _print_take(take) -> int:
 
 
 def cmd_take_info(args) -> int:
-    from ..core.take import load_take
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     take.validate()
@@ -68,7 +68,7 @@ def cmd_take_info(args) -> int:
 
 # ---- rig -------------------------------------------------------------------------------
 def cmd_rig_convert(args) -> int:
-    from ..core.rig_io import load_rig, save_rig
+    from ..core.geometry.rig_io import load_rig, save_rig
 
     rig = load_rig(args.input, format=args.from_format, units=args.units)
     out = save_rig(rig, args.output, format=args.to_format)
@@ -77,7 +77,7 @@ def cmd_rig_convert(args) -> int:
 
 
 def cmd_rig_info(args) -> int:
-    from ..core.rig_io import load_rig
+    from ..core.geometry.rig_io import load_rig
 
     rig = load_rig(args.calibration, format=args.format, units=args.units)
     for cam, rel in zip(rig, rig.relative_to_first()):
@@ -90,13 +90,13 @@ def cmd_rig_info(args) -> int:
 
 # ---- calibrate -------------------------------------------------------------------------
 def cmd_calibrate(args) -> int:
-    from ..core.calibration_job import run_calibration
+    from ..core.calibration.calibration_job import run_calibration
 
     sources = _pairs(args.images, "--images")
     timestamps = _pairs(args.timestamps, "--timestamps")
     board = args.board
     if args.take:
-        from ..core.take import load_take
+        from ..core.footage.take import load_take
 
         take = load_take(args.take)
         if not take.calibration_board:
@@ -127,8 +127,8 @@ def cmd_calibrate(args) -> int:
 
 # ---- flat field ------------------------------------------------------------------------
 def cmd_flatfield(args) -> int:
-    from ..core.flat_field import compute_flat_fields, flat_field_path
-    from ..core.take import load_take
+    from ..core.footage.flat_field import compute_flat_fields, flat_field_path
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     maps = compute_flat_fields(take, offset=args.model, cameras=args.camera or None)
@@ -180,7 +180,7 @@ def cmd_synth_payload_camera(args) -> int:
 
 # ---- blend / demo ----------------------------------------------------------------------
 def cmd_blend(args) -> int:
-    from ..addon.batch import build_blend
+    from .blend_file import build_blend
 
     result = build_blend(args.take, args.output, footage=not args.no_footage)
     print(f"wrote {result['blend']}: {len(result['cameras'])} cameras, {result['n_sets']} frame sets")
@@ -196,9 +196,9 @@ def cmd_demo(args) -> int:
 
     import numpy as np
 
-    from ..addon.batch import build_blend
+    from .blend_file import build_blend
     from ..core.synth.uplook import make_uplook_take
-    from ..core.take import load_take
+    from ..core.footage.take import load_take
 
     t0 = time.monotonic()
     out = Path(args.dir)
@@ -264,7 +264,7 @@ def _step_line(name: str, s) -> str:
 
 
 def _run_steps(take, *, until, start) -> dict:
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import pipeline_steps, run_pipeline, take_kind
 
     print(f"{take_kind(take)} take: " + " -> ".join(pipeline_steps(take)))
@@ -274,7 +274,7 @@ def _run_steps(take, *, until, start) -> dict:
 
 
 def cmd_run(args) -> int:
-    from ..core.take import load_take
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     _run_steps(take, until=args.until, start=args.start)
@@ -294,10 +294,10 @@ def _depth_range(text: str) -> tuple[float, float]:
 
 
 def cmd_reconstruct(args) -> int:
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import run_job
-    from ..core.reconstruct_job import ReconstructConfig
-    from ..core.take import load_take
+    from ..core.reconstruction.reconstruct_job import ReconstructConfig
+    from ..core.footage.take import load_take
 
     config = ReconstructConfig(frames=args.frames, workers=args.workers, scheduler=args.scheduler,
                                pose_correction=not args.no_pose_correction, redo_pose=args.redo_pose,
@@ -345,8 +345,8 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_export(args) -> int:
     from ..core.jobs import run_job
-    from ..core.reconstruct_job import parse_frames
-    from ..core.take import load_take
+    from ..core.reconstruction.reconstruct_job import parse_frames
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
@@ -387,11 +387,11 @@ def _print_system_products(s: dict) -> None:
 def cmd_products(args) -> int:
     from dataclasses import asdict
 
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import run_job
-    from ..core.products_job import ProductsConfig
-    from ..core.reconstruct_job import parse_frames
-    from ..core.take import load_take
+    from ..core.products.products_job import ProductsConfig
+    from ..core.reconstruction.reconstruct_job import parse_frames
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     window = None
@@ -480,8 +480,8 @@ def _pool_arg(text: str):
 
 def cmd_fea(args) -> int:
     from ..core.jobs import run_job
-    from ..core.reconstruct_job import parse_frames
-    from ..core.take import load_take
+    from ..core.reconstruction.reconstruct_job import parse_frames
+    from ..core.footage.take import load_take
 
     take = load_take(args.take)
     frames = parse_frames(args.frames, take.time_base.n_sets) if args.frames else None
@@ -522,9 +522,9 @@ def _track_target(text: str) -> str:
 
 
 def _cmd_track_system(args) -> int:
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import run_job
-    from ..core.take import load_take
+    from ..core.footage.take import load_take
 
     config = {"middle": args.start, "max_reproj_px": args.max_reproj_px or 3.0,
               "smooth_window_s": args.smooth_window or 1.0, "outlier_filter": not args.no_outlier_filter}
@@ -557,9 +557,9 @@ def _cmd_track_system(args) -> int:
 
 
 def _cmd_track_relative(args) -> int:
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import run_job
-    from ..core.take import load_take
+    from ..core.footage.take import load_take
 
     with ConsoleProgress("canopy-relative", unit="set") as progress:
         s = run_job("track-canopy-relative", load_take(args.take), {"trailing_distance_m": args.trailing_distance},
@@ -587,10 +587,10 @@ def cmd_track(args) -> int:
         return _cmd_track_system(args)
     if args.target == "canopy-relative":
         return _cmd_track_relative(args)
-    from ..core.frame_runner import ConsoleProgress
+    from ..core.runtime.frame_runner import ConsoleProgress
     from ..core.jobs import run_job
-    from ..core.take import load_take
-    from ..core.track_job import TrackConfig
+    from ..core.footage.take import load_take
+    from ..core.tracking.track_job import TrackConfig
 
     hints = {name: _point(v, "--hint", 2) for name, v in _pairs(args.hint, "--hint").items()}
     config = TrackConfig(start=args.start, vent_radius_px=args.vent_radius_px, vent_diameter_m=args.vent_diameter, range_m=args.range,
@@ -740,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="pair frames by these timestamps instead of by sorted order")
     cal.add_argument("--fps", type=float, help="frame rate for timestamp pairing (default: from the timestamps)")
     cal.add_argument("--take", help="use this take's [calibration_footage] (board, footage, timestamps)")
-    from ..core.calibration import DISTORTION_MODELS
+    from ..core.calibration.rig_calibration import DISTORTION_MODELS
 
     cal.add_argument("--model", default="k1k2p1p2k3", choices=list(DISTORTION_MODELS),
                      help="distortion coefficients to fit (default k1k2p1p2k3)")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .take import write_atomic
+from .footage.take import write_atomic
 
 
 def cell(value, digits: int = 6) -> str:

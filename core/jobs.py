@@ -19,7 +19,7 @@ from dataclasses import dataclass, is_dataclass
 from typing import Callable
 
 from .errors import InputError
-from .take import Take, load_take
+from .footage.take import Take, load_take
 
 
 @dataclass(frozen=True)
@@ -37,22 +37,22 @@ class JobSpec:
 
 
 JOBS: dict[str, JobSpec] = {spec.name: spec for spec in (
-    JobSpec("calibrate", "calibration_job", "rig calibration from the take's target-board footage"),
-    JobSpec("reconstruct", "reconstruct_job", "in-flight pose correction, then point clouds of every frame set"),
-    JobSpec("track-vent", "track_job", "the vent in every camera, triangulated"),
-    JobSpec("track-system", "system_track_job", "canopy and payload in the ground cameras, triangulated (TSPI)"),
-    JobSpec("track-canopy-relative", "canopy_relative_job", "the canopy from the payload's upward camera"),
-    JobSpec("canopy-products", "products_job", "area, tilt, velocities, skirt, profile from the clouds"),
-    JobSpec("system-products", "system_products_job", "swing frequency, plumb angle, angle of attack"),
-    JobSpec("canopy-relative-products", "canopy_relative_job", "plots of the canopy-relative track",
+    JobSpec("calibrate", "calibration.calibration_job", "rig calibration from the take's target-board footage"),
+    JobSpec("reconstruct", "reconstruction.reconstruct_job", "in-flight pose correction, then point clouds of every frame set"),
+    JobSpec("track-vent", "tracking.track_job", "the vent in every camera, triangulated"),
+    JobSpec("track-system", "tracking.system_track_job", "canopy and payload in the ground cameras, triangulated (TSPI)"),
+    JobSpec("track-canopy-relative", "tracking.canopy_relative_job", "the canopy from the payload's upward camera"),
+    JobSpec("canopy-products", "products.products_job", "area, tilt, velocities, skirt, profile from the clouds"),
+    JobSpec("system-products", "products.system_products_job", "swing frequency, plumb angle, angle of attack"),
+    JobSpec("canopy-relative-products", "tracking.canopy_relative_job", "plots of the canopy-relative track",
             run="run_plots", config="PlotsConfig"),
     JobSpec("products", "jobs", "every product the take's tracks and clouds allow",
             run="run_products", config="ProductsJobConfig"),
-    JobSpec("fea", "fea_job", "the FEA mesh aligned with and compared to the clouds"),
-    JobSpec("fea-overlay", "fea_overlay", "the FEA comparison and what Blender's overlay shows of it",
+    JobSpec("fea", "fea.fea_job", "the FEA mesh aligned with and compared to the clouds"),
+    JobSpec("fea-overlay", "fea.fea_overlay", "the FEA comparison and what Blender's overlay shows of it",
             run="run_overlay", config="OverlayConfig"),
-    JobSpec("report", "report", "TAKE/analysis/report.html"),
-    JobSpec("export", "ply_export", "the clouds as PLY files"),
+    JobSpec("report", "report.take_report", "TAKE/analysis/report.html"),
+    JobSpec("export", "reconstruction.ply_export", "the clouds as PLY files"),
 )}
 
 UPLOOK, GROUND, PAYLOAD_CAMERA = "uplook", "ground", "payload camera"
@@ -101,7 +101,7 @@ def job_config(name: str, config=None):
 def run_job(name: str, take: Take, config=None, progress=None):
     """Run one job of the catalogue on the take; returns its summary."""
     if not isinstance(take, Take):
-        raise TypeError(f"run_job takes a Take (core.take.load_take), not {type(take).__name__}")
+        raise TypeError(f"run_job takes a Take (core.footage.take.load_take), not {type(take).__name__}")
     config = job_config(name, config)
     _, run = _spec(name).entry()
     return run(take, config, progress)
@@ -172,7 +172,7 @@ def run_products(take: Take, config: ProductsJobConfig | None = None, progress=N
     attack; the payload camera's canopy-relative track: its plots), then the canopy products
     from the clouds. Without clouds the report is written alone. {"system", "canopy_relative",
     "canopy", "report"}: each a summary or None."""
-    from .system_products_job import has_system_tracks
+    from .products.system_products_job import has_system_tracks
 
     config = config or ProductsJobConfig()
     canopy_options = dict(config.canopy or {})

@@ -98,7 +98,7 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
 
     def execute(self, context):
         from ..addon.scene_builder import take_cameras
-        from ..core.calibration_overlay import write_overlays
+        from ..core.calibration.calibration_overlay import write_overlays
 
         take = scene_take(context.scene)
         showing = context.scene.chutescope_calibration.showing_detections

@@ -33,7 +33,7 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
 
     def execute(self, context):
         from ..addon.point_cloud import SCENE_FRAME_OFFSET
-        from ..core.cloud_store import finished_frames
+        from ..core.reconstruction.cloud_store import finished_frames
 
         state = context.scene.chutescope_export
         try:

@@ -1,4 +1,4 @@
-"""FEA overlay: Overlay FEA (core.fea_job.run_fea through core.fea_overlay.prepare_overlay in a
+"""FEA overlay: Overlay FEA (core.fea.fea_job.run_fea through core.fea.fea_overlay.prepare_overlay in a
 worker, then the collection "ChuteScope FEA": the FEA canopy keyed to each frame's alignment
 and the measured cloud coloured by signed distance) and Compare Moved Overlay (the current
 frame compared again under the FEA object's matrix as the user left it)."""
@@ -23,7 +23,7 @@ def _mm(x, sign: str = "+") -> str:
 
 
 def _cached_mesh(path: str, units: str):
-    from ..core.fea_mesh import read_fea_mesh
+    from ..core.meshes.fea_mesh import read_fea_mesh
 
     try:
         stamp = os.stat(path).st_mtime_ns
@@ -131,7 +131,7 @@ class CHUTESCOPE_OT_fea_compare_moved(bpy.types.Operator):
     def execute(self, context):
         from ..addon.fea_overlay import (distance_cloud, fea_object_at, frame_stats, key_transform_at,
                                          update_frame)
-        from ..core.fea_overlay import compare_at_transform
+        from ..core.fea.fea_overlay import compare_at_transform
 
         scene = context.scene
         state = scene.chutescope_fea

@@ -3,7 +3,7 @@ import bpy
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.errors import ChuteScopeError
-from ..core.take import load_take
+from ..core.footage.take import load_take
 
 
 class CHUTESCOPE_OT_import_take(bpy.types.Operator, ImportHelper):

@@ -1,4 +1,4 @@
-"""Data products: Compute Products (core.products_job on the take's clouds and vent track,
+"""Data products: Compute Products (core.products.products_job on the take's clouds and vent track,
 then the import below), Import Products (the per-frame products on disk keyed as custom
 properties of the empty "ChuteScope Products", the skirt contours as animated curves), Open
 Report (TAKE/analysis/report.html in the web browser), and the series list's add/remove."""
@@ -12,7 +12,7 @@ from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError, InputError
 from ..core.jobs import run_job_at
 
-REPORT_FILE = "report.html"   # core/report.py REPORT_FILE, under TAKE/analysis/
+REPORT_FILE = "report.html"   # core/report/take_report.py REPORT_FILE, under TAKE/analysis/
 
 
 def import_products(operator, context, take) -> set:

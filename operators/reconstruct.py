@@ -1,4 +1,4 @@
-"""Reconstruct: per-frame point clouds of the take (core.reconstruct_job), then the animated
+"""Reconstruct: per-frame point clouds of the take (core.reconstruction.reconstruct_job), then the animated
 clouds in the scene; Import Clouds: only the second half, for clouds already on disk."""
 import bpy
 
@@ -55,7 +55,7 @@ class LiveClouds:
         import time
 
         from ..addon.point_cloud import import_take_clouds
-        from ..core.cloud_store import finished_frames
+        from ..core.reconstruction.cloud_store import finished_frames
 
         now = time.perf_counter()
         if now < self.next_check:
@@ -89,7 +89,7 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
         state = context.scene.chutescope_reconstruction
         try:
             take = scene_take(context.scene)
-            from ..core.reconstruct_job import run_reconstruction  # noqa: F401  (is the reconstruction there?)
+            from ..core.reconstruction.reconstruct_job import run_reconstruction  # noqa: F401  (is the reconstruction there?)
         except ChuteScopeError as exc:
             state.status, state.message = "failed", str(exc)
             self.report({"ERROR"}, str(exc))
@@ -105,7 +105,7 @@ class CHUTESCOPE_OT_reconstruct(TakeOperator, ModalJobOperator, bpy.types.Operat
                 return {"CANCELLED"}
             frames = list(range(state.frame_first, state.frame_last + 1))
         from ..addon.preferences import job_workers, settings, sift_options
-        from ..core.reconstruct_job import ReconstructConfig
+        from ..core.reconstruction.reconstruct_job import ReconstructConfig
 
         prefs = settings(context)
         config = ReconstructConfig()

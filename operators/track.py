@@ -1,6 +1,6 @@
-"""Tracking: Track Vent (core.track_job, then the empties), Track Canopy and Payload (ground
-cameras, core.system_track_job), Track Canopy from Payload (the upward camera,
-core.canopy_relative_job), Import Tracks (empties from the track files on disk), Push Vent to Clips (the automatic 2D vent track into the Movie Clip
+"""Tracking: Track Vent (core.tracking.track_job, then the empties), Track Canopy and Payload (ground
+cameras, core.tracking.system_track_job), Track Canopy from Payload (the upward camera,
+core.tracking.canopy_relative_job), Import Tracks (empties from the track files on disk), Push Vent to Clips (the automatic 2D vent track into the Movie Clip
 Editor for checking and correcting), Triangulate Clip Tracks (hand guidance)."""
 import bpy
 
@@ -172,7 +172,7 @@ class CHUTESCOPE_OT_push_vent_to_clips(TakeOperator, bpy.types.Operator):
 
     def execute(self, context):
         from ..addon.clip_tracks import push_track_to_clips, take_clips
-        from ..core.track_files import read_track_2d_csv
+        from ..core.tracking.track_files import read_track_2d_csv
 
         state = context.scene.chutescope_tracking
         try:

@@ -28,7 +28,7 @@ def main(argv):
     parser.add_argument("--no-footage", action="store_true")
     args = parser.parse_args(argv)
     _import_chutescope()
-    from chutescope.addon.batch import build_blend
+    from chutescope.cli.blend_file import build_blend
     from chutescope.core.errors import ChuteScopeError
 
     try:

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from chutescope.core.take import load_take
+from chutescope.core.footage.take import load_take
 
 take = load_take(sys.argv[1] if len(sys.argv) > 1 else "demo/take")
 k = int(sys.argv[2]) if len(sys.argv) > 2 else 10

@@ -1,9 +1,9 @@
-"""`chutescope bench cpd`: our non-rigid CPD (core/cpd.py) against pycpd's DeformableRegistration
+"""`chutescope bench cpd`: our non-rigid CPD (core/products/cpd.py) against pycpd's DeformableRegistration
 on the same synthetic problems with a known deformation.
 
     main_bench(argv: list[str]) -> int       (argparse inside; prints the table)
 
-Problems (synthetic_problem, also used by tests/core/test_cpd.py), per dimension D and seed:
+Problems (synthetic_problem, also used by tests/core/products/test_cpd.py), per dimension D and seed:
  * source: --points points, uniform on a 4 m radius disk (D = 2) or on a canopy-like spherical
    cap (radius 5 m, 70 degree half-angle, 45 m from the origin; D = 3: a surface, as a canopy
    cloud is);
@@ -14,7 +14,7 @@ Problems (synthetic_problem, also used by tests/core/test_cpd.py), per dimension
    plus --outliers x points uniform outliers in the bounding box (10 % larger), shuffled.
 
 Both pipelines get the same beta, lambda (pycpd's alpha) and w. Ours normalises internally
-(each set centred, one common scale: see core/cpd.py) and beta/lambda are in those units; pycpd
+(each set centred, one common scale: see core/products/cpd.py) and beta/lambda are in those units; pycpd
 does not normalise, so it gets the same normalised sets and its result is mapped back, which
 makes the parameters mean the same thing. pycpd keeps its defaults: tolerance 1e-3 on the change
 of sigma2 (normalised units) and max_iterations 100; it is reported as stopped early when its
@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cpd import register_nonrigid
+from ..products.cpd import register_nonrigid
 from .arguments import number
 
 DRIFT = 0.03                 # fractions of the source's RMS radius
@@ -210,7 +210,7 @@ def _fractions(text: str) -> list[float]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="chutescope bench cpd",
-        description="Non-rigid CPD (core/cpd.py) against pycpd's DeformableRegistration on synthetic 2D/3D "
+        description="Non-rigid CPD (core/products/cpd.py) against pycpd's DeformableRegistration on synthetic 2D/3D "
                     "sets with a known smooth deformation: time, iterations and displacement error.")
     fraction, positive = number(float, minimum=0, below=1), number(float, above=0)
     p.add_argument("--points", type=number(int, minimum=10), default=2000,
@@ -255,7 +255,7 @@ def run_bench(args, log=lambda s: print(s, file=sys.stderr, flush=True)) -> dict
         f"scale = RMS radius of both); outliers {args.outliers:g} x points; noise sigma = noise x RMS radius.",
         "floor = noise sigma x sqrt(D), the RMS length of the noise vectors; err = RMS |estimated - true "
         "displacement| over the source points.",
-        "ours: core.cpd.register_nonrigid defaults (tol 1e-6 on the relative objective change, max_iter 150, "
+        "ours: core.products.cpd.register_nonrigid defaults (tol 1e-6 on the relative objective change, max_iter 150, "
         "low-rank kernel to trace error 1e-8)"
         + (f"; kernel ranks {sorted({r['kernel_rank'] for r in runs if r['pipeline'] == 'ours'})}." if runs else "."),
     ]

@@ -1,4 +1,4 @@
-"""How well the FEA alignment (core/fea_align.py) places a canopy on a synthetic take's
+"""How well the FEA alignment (core/fea/fea_align.py) places a canopy on a synthetic take's
 reconstructed clouds, and whether an injected normal offset of the FEA surface is reported.
 
     main_bench(argv: list[str]) -> int       (argparse inside; prints the table)
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..take_paths import TakePaths
+from ..footage.take_paths import TakePaths
 
 
 def _frames(text: str) -> list[int]:
@@ -69,7 +69,7 @@ class Truth:
         self.root = root
 
     def transform(self, k: int) -> np.ndarray:
-        from ..rotation import rot_z, rotation_from_rodrigues
+        from ..geometry.rotation import rot_z, rotation_from_rodrigues
 
         r = self.motion[k]
         R = self.R_wv @ rotation_from_rodrigues(np.radians([float(r["swing_x_deg"]), float(r["swing_y_deg"]), 0.0])) \
@@ -80,7 +80,7 @@ class Truth:
 
     def canopy(self, k: int, check: bool = False):
         """(SurfaceMesh in the canopy frame, vent z) of slot k."""
-        from ..fea_mesh import SurfaceMesh
+        from ..meshes.fea_mesh import SurfaceMesh
 
         cm = self._dgb.canopy_mesh(self.dims, self.shape, float(self.motion[k]["breathing_scale"]))
         mesh = SurfaceMesh(vertices=cm.vertices.astype(float), triangles=cm.triangles.astype(np.int64))
@@ -99,7 +99,7 @@ class Truth:
 
 
 def _inflate(mesh, offset):
-    from ..fea_mesh import SurfaceMesh
+    from ..meshes.fea_mesh import SurfaceMesh
 
     return SurfaceMesh(vertices=mesh.vertices + offset * mesh.vertex_normals(), triangles=mesh.triangles)
 
@@ -107,11 +107,11 @@ def _inflate(mesh, offset):
 def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, options=None, kind="triplet",
             align_kind=None) -> dict:
     """Figures per option set: {name: {"frames": {k: {...}}, "summary": {...}}}."""
-    from ..cloud_store import frame_file, read_frame_clouds
-    from ..fea_compare import SurfaceQuery, transform_points
-    from ..fea_job import _points_and_covariances, align_frames, reconstruction_rig
-    from ..fea_mesh import read_fea_mesh
-    from ..track_job import read_vent_track
+    from ..reconstruction.cloud_store import frame_file, read_frame_clouds
+    from ..fea.fea_compare import SurfaceQuery, transform_points
+    from ..fea.fea_job import points_and_covariances, align_frames, reconstruction_rig
+    from ..meshes.fea_mesh import read_fea_mesh
+    from ..tracking.track_job import read_vent_track
 
     root = Path(root)
     truth = Truth(root)
@@ -124,7 +124,7 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
     rig, rig_source = reconstruction_rig(root)
     clouds = TakePaths.of(root).clouds
     frames = [k for k in frames if frame_file(clouds, k).is_file() and k in truth.motion]
-    from ..fea_job import POOL
+    from ..fea.fea_job import POOL
 
     reach = max([POOL if o.get("pool", "auto") == "auto" else int(o["pool"]) for o in (options or {}).values()] + [0])
     targets = list(frames)
@@ -144,7 +144,7 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
         x = fc.clouds[kind].xyz
         compared[k] = x[np.all(np.isfinite(x), axis=1)]
         ak = align_kind or kind
-        fit_pts[k] = _points_and_covariances(fc, ("triplet", "pairwise") if ak == "both" else (ak,), rig)
+        fit_pts[k] = points_and_covariances(fc, ("triplet", "pairwise") if ak == "both" else (ak,), rig)
         if len(compared[k]) == 0:
             compared.pop(k)
             fit_pts.pop(k)

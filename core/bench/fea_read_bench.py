@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fea_mesh import read_fea_mesh
-from ..lsdyna_deck import read_lsdyna_deck, write_lsdyna_deck
+from ..meshes.fea_mesh import read_fea_mesh
+from ..meshes.lsdyna_deck import read_lsdyna_deck, write_lsdyna_deck
 
 
 def canopy_grid(n_nodes: int, cols: int = 1000, radius: float = 5.0):

@@ -3,7 +3,7 @@ flat-field correction, on the same frame sets and the same rig.
 
     main_bench(argv: list[str]) -> int       (argparse inside; prints the table)
 
-Per camera pair the epipolar-guided matches of core.reconstruction (ratio test, mutual best,
+Per camera pair the epipolar-guided matches of core.reconstruction.frame_reconstruction (ratio test, mutual best,
 Sampson gate) and the cycle-consistent triplets, summed over every `--step`-th complete frame
 set; the take needs its gain maps (`bin/chutescope flatfield TAKE`). With `--rig` the matching
 uses that rig (e.g. a synthetic take's truth/cameras_true.toml) so that a drifted calibration's
@@ -20,14 +20,14 @@ from ..errors import InputError
 
 def count_matches(take, rig, frames: list[int], flat_field: bool, options) -> tuple[dict, int, int]:
     """({pair name: matches}, triplets, frame sets used)."""
-    from ..reconstruct_job import _read_set
-    from ..reconstruction import frame_features, match_all_pairs
-    from ..tracks import build_tracks
+    from ..reconstruction.reconstruct_job import read_set_images
+    from ..reconstruction.frame_reconstruction import frame_features, match_all_pairs
+    from ..reconstruction.feature_tracks import build_tracks
 
     per_pair: dict[str, int] = {}
     triplets = used = 0
     for k in frames:
-        images, full, missing = _read_set(take, k, flat_field)
+        images, full, missing = read_set_images(take, k, flat_field)
         if missing:
             continue
         ff = frame_features(images, full, rig, options.sift)
@@ -41,10 +41,10 @@ def count_matches(take, rig, frames: list[int], flat_field: bool, options) -> tu
 
 
 def main_bench(argv: list[str]) -> int:
-    from ..reconstruct_job import _use_flat_field
-    from ..reconstruction import ReconstructOptions
-    from ..rig_io import load_rig
-    from ..take import load_take
+    from ..reconstruction.reconstruct_job import use_flat_field
+    from ..reconstruction.frame_reconstruction import ReconstructOptions
+    from ..geometry.rig_io import load_rig
+    from ..footage.take import load_take
 
     ap = argparse.ArgumentParser(prog="chutescope bench flat-field", description=__doc__.split("\n\n")[0])
     ap.add_argument("take", help="take folder with gain maps (bin/chutescope flatfield TAKE)")
@@ -52,7 +52,7 @@ def main_bench(argv: list[str]) -> int:
     ap.add_argument("--step", type=int, default=5, help="every STEP-th frame set (default 5)")
     args = ap.parse_args(argv)
     take = load_take(args.take)
-    _use_flat_field(take, "on")   # without gain maps every corrected frame would be missing, not zero
+    use_flat_field(take, "on")   # without gain maps every corrected frame would be missing, not zero
     rig = load_rig(args.rig) if args.rig else take.rig
     if [c.name for c in rig] != list(take.camera_names):
         raise InputError(f"the rig's cameras {[c.name for c in rig]} are not the take's {list(take.camera_names)}",

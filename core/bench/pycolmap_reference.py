@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, Rig
+from ..geometry.camera import Camera, Rig
 from ..errors import InputError
-from ..rig_formats.colmap_text import PIXEL_CENTRE
+from ..geometry.rig_formats.colmap_text import PIXEL_CENTRE
 
 MIN_TRI_ANGLE_DEG = 0.1
 IGNORE_TWO_VIEW_TRACKS = False

@@ -7,10 +7,10 @@ For every size (default 1280x800 and 3840x2400) a synthetic ASPIRE uplook take i
 (core/synth/uplook.py, no dropped frames, so frame set k is slot k and its true canopy is
 truth/canopy/k.ply), or reused from --workdir. Then, each in a FRESH spawned process:
 
- * ours: core.reconstruction.reconstruct_frame_set on every frame set, its own stage timings
+ * ours: core.reconstruction.frame_reconstruction.reconstruct_frame_set on every frame set, its own stage timings
    (features, matching, triplets, triangulation, cleaning);
  * pycolmap: core.bench.pycolmap_reference.run_pycolmap_reference on the same frames, converted
-   to 8 bits by the linear stretch of tests/core/test_pycolmap_reference.py ([0.04, 0.54] of
+   to 8 bits by the linear stretch of tests/core/reconstruction/test_pycolmap_reference.py ([0.04, 0.54] of
    full scale to 0..255, the sky saturates), which suits pycolmap better than our own
    conversion: it gives pycolmap 37 % (1280x800) and 41 % (3840x2400) more accurate points of
    track length 3, and 5 % and 30 % more accurate points in all, than features.to_8bit with
@@ -67,7 +67,7 @@ REFERENCE_STAGES = ("features", "matching", "triangulation")
 DEFAULT_SIZES = "1280x800,3840x2400"
 CONVERGENCE_M = 45.0
 TOLERANCE_PX = 0.5
-STRETCH_LO, STRETCH_SPAN = 0.04, 0.5   # --reference-8bit stretch (tests/core/test_pycolmap_reference.py)
+STRETCH_LO, STRETCH_SPAN = 0.04, 0.5   # --reference-8bit stretch (tests/core/reconstruction/test_pycolmap_reference.py)
 
 
 # ---- arguments ---------------------------------------------------------------------------
@@ -165,12 +165,12 @@ def _maxrss_mib() -> float:
 
 
 def _load(take_dir: Path, frames: int):
-    from ..rig_io import load_rig
-    from ..take import load_take
+    from ..geometry.rig_io import load_rig
+    from ..footage.take import load_take
 
     take = load_take(take_dir)
     rig = load_rig(take_dir / "truth" / "cameras_true.toml", format="anipose")
-    from ..camera import Rig
+    from ..geometry.camera import Rig
 
     rig = Rig([rig[n] for n in take.camera_names], source=rig.source)
     sets = []
@@ -183,21 +183,21 @@ def _load(take_dir: Path, frames: int):
     return take, rig, sets
 
 
-def _read_set(take, fs) -> tuple[dict, dict]:
+def read_set_images(take, fs) -> tuple[dict, dict]:
     images = {n: take.read_frame(n, i) for n, i in fs.frames.items()}
     return images, {n: float(take.sources[n].full_scale) for n in fs.frames}
 
 
 def run_ours(take_dir: str, frames: int) -> dict:
     """Our reconstruct_frame_set on frame sets 0..frames-1 with the TRUE rig."""
-    from ..reconstruction import ReconstructOptions, reconstruct_frame_set
+    from ..reconstruction.frame_reconstruction import ReconstructOptions, reconstruct_frame_set
 
     take, rig, sets = _load(Path(take_dir), frames)
     options = ReconstructOptions()
     rss_imports = _maxrss_mib()
     per_set = []
     for fs in sets:
-        images, full = _read_set(take, fs)
+        images, full = read_set_images(take, fs)
         t0 = time.perf_counter()
         fc = reconstruct_frame_set(images, full, rig, options)
         wall = time.perf_counter() - t0
@@ -218,7 +218,7 @@ def run_ours(take_dir: str, frames: int) -> dict:
 
 
 def _to_8bit_reference(frame, full_scale: float, mode: str):
-    from ..features import to_8bit
+    from ..reconstruction.features import to_8bit
 
     if mode == "gamma":
         return to_8bit(frame, full_scale, gamma=0.5)
@@ -238,7 +238,7 @@ def run_reference(take_dir: str, frames: int, workdir: str, mode: str, threads: 
     rss_imports = _maxrss_mib()
     per_set = []
     for fs in sets:
-        raw, full = _read_set(take, fs)
+        raw, full = read_set_images(take, fs)
         images8 = {n: _to_8bit_reference(raw[n], full[n], mode) for n in raw}
         del raw
         out = Path(workdir) / f"set_{fs.index:06d}"
@@ -267,7 +267,7 @@ def run_reference(take_dir: str, frames: int, workdir: str, mode: str, threads: 
 # ---- accuracy ----------------------------------------------------------------------------
 def _tolerance_m(take_dir: Path) -> float:
     """Depth change of TOLERANCE_PX of disparity at the convergence distance."""
-    from ..rig_io import load_rig
+    from ..geometry.rig_io import load_rig
 
     rig = load_rig(take_dir / "truth" / "cameras_true.toml", format="anipose")
     f = float(np.mean([math.sqrt(c.fx * c.fy) for c in rig]))
@@ -497,7 +497,7 @@ def run_bench(args, log=lambda s: print(s, file=sys.stderr, flush=True)) -> dict
     notes = [
         "",
         f"synthetic takes: {synth} (not in the figures).",
-        "ours: core.reconstruction.reconstruct_frame_set; pycolmap: core.bench.pycolmap_reference (SIFT "
+        "ours: core.reconstruction.frame_reconstruction.reconstruct_frame_set; pycolmap: core.bench.pycolmap_reference (SIFT "
         "extraction, exhaustive matching + geometric verification, point triangulator with fixed poses).",
         "Both with the TRUE cameras (truth/cameras_true.toml), on the same raw frames (no flat field); each "
         "pipeline and size in a fresh spawned process.",

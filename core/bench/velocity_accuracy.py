@@ -1,4 +1,4 @@
-"""Accuracy of the canopy-velocity methods (core/canopy_velocity.py) on a synthetic take whose
+"""Accuracy of the canopy-velocity methods (core/products/canopy_velocity.py) on a synthetic take whose
 clouds have been reconstructed:
 
     python -m chutescope.core.bench.velocity_accuracy TAKE [--start K] [--pairs N] [options]
@@ -39,13 +39,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..canopy_velocity import cpd_velocity, klt_velocity, vent_velocity
-from ..cloud_store import frame_file, read_frame_clouds
+from ..products.canopy_velocity import cpd_velocity, klt_velocity, vent_velocity
+from ..reconstruction.cloud_store import frame_file, read_frame_clouds
 from ..errors import InputError
-from ..rig_io import load_rig
+from ..geometry.rig_io import load_rig
 from ..synth.surface_truth import surface_point_seen, true_surface_velocity, true_vent_velocity
-from ..take import load_take
-from ..track_files import read_track_csv
+from ..footage.take import load_take
+from ..tracking.track_files import read_track_csv
 
 METHODS = ("klt", "klt_los", "cpd2d", "cpd3d", "cpd3d_3d")
 LABELS = {"klt": "KLT", "klt_los": "KLT vs line-of-sight truth", "cpd2d": "CPD 2D", "cpd3d": "CPD 3D (X-Y)",

@@ -35,12 +35,12 @@ Noise-free dot centroids agree with the projected dot centres to ~0.02 px (mean)
 Black dots on a white board, donut markers (the BOARD.toml [markers]: black dots with a white
 hole of half the dot radius); a white border of 0.75 pitch beyond the outer dot centres;
 behind it a sky with a soft horizon and a darker ground. Sensor: the 12-bit model of the
-uplook take (uplook._expose: DN = exposure * gain * radiance + shot and read noise, clipped),
+uplook take (synth.sensor.expose: DN = exposure * gain * radiance + shot and read noise, clipped),
 with the per-pixel gain pattern of each camera when one is given.
 
 Files (world = camera 1's frame):
     cam1/000000.png ...     one image per placement per camera (16-bit PNG holding bit_depth bits)
-    board.toml              the board (BOARD.toml layout of core/boards/spec.py)
+    board.toml              the board (BOARD.toml layout of core/calibration/boards/spec.py)
     cameras_true.toml       the cameras the images were rendered with (anipose)
     board_poses.csv         placement, rx ry rz (Rodrigues), tx ty tz of board -> world
                             (X_world = R X_board + t), distance_m (board centre to rig centre),
@@ -59,13 +59,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boards.spec import Board, Markers
-from ..camera import Camera, Rig
+from ..calibration.boards.spec import Board, Markers
+from ..geometry.camera import Camera, Rig
 from ..errors import InputError
-from ..rotation import rodrigues_from_rotation, rot_z, rotation_from_rodrigues
-from ..staged_output import check_new_folder, write_folder
-from .truth_files import write_csv
-from . import uplook
+from ..geometry.rotation import rodrigues_from_rotation, rot_z, rotation_from_rodrigues
+from ..runtime.staged_output import check_new_folder, write_folder
+from .truth_files import write_csv, write_toml
+from .sensor import CONVERSION_DN_PER_E, EXPOSURE_DN, FULL_SCALE, READ_NOISE_DN, expose, seeded_rng, write_png
 
 TRUTH_FORMAT = "chutescope-calibration-truth/1"
 SUPERSAMPLE = 3
@@ -213,7 +213,7 @@ def plan_placements(rig: Rig, board: Board, n: int, seed: int = 0,
         np.stack([x1 - (x1 - x0) * edge, np.full_like(edge, y1)], 1),
         np.stack([np.full_like(edge, x0), y1 - (y1 - y0) * edge], 1)])
     outline_b = np.concatenate([outline_b, np.zeros((len(outline_b), 1))], 1)
-    q = halton(n, 6, uplook._rng(seed, 20))
+    q = halton(n, 6, seeded_rng(seed, 20))
     out = []
     for p in range(n):
         ref = rig.cameras[p % len(rig)]
@@ -469,11 +469,11 @@ def render_view(view: _View, board: Board, R_bw: np.ndarray, t_bw: np.ndarray, s
 def _expose(radiance: np.ndarray, gain: np.ndarray, rng, bit_depth: int) -> np.ndarray:
     """The uplook take's sensor at 12 bits; other depths scale exposure, noise and full scale."""
     if bit_depth == 12:
-        return uplook._expose(radiance, gain, rng)
-    scale = (2 ** bit_depth - 1) / uplook.FULL_SCALE
-    mean = uplook.EXPOSURE_DN * scale * gain.astype(np.float64) * radiance
+        return expose(radiance, gain, rng)
+    scale = (2 ** bit_depth - 1) / FULL_SCALE
+    mean = EXPOSURE_DN * scale * gain.astype(np.float64) * radiance
     if rng is not None:
-        sigma = np.sqrt(np.maximum(mean, 0) * uplook.CONVERSION_DN_PER_E * scale + (uplook.READ_NOISE_DN * scale) ** 2)
+        sigma = np.sqrt(np.maximum(mean, 0) * CONVERSION_DN_PER_E * scale + (READ_NOISE_DN * scale) ** 2)
         mean = mean + sigma * rng.standard_normal(mean.shape)
     dtype = np.uint8 if bit_depth <= 8 else np.uint16
     return np.clip(np.rint(mean), 0, 2 ** bit_depth - 1).astype(dtype)
@@ -579,12 +579,12 @@ def make_calibration_footage(out_dir, rig_true: Rig, board: Board, *, n_placemen
 
 
 def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noise, bit_depth, distances) -> dict:
-    from ..rig_io import save_rig
+    from ..geometry.rig_io import save_rig
 
     names = rig.names
     for n in names:
         (root / n).mkdir()
-    lrng = uplook._rng(seed, 22)
+    lrng = seeded_rng(seed, 22)
     up = -rig.cameras[0].R[1]                       # the ring points at the horizon: camera 1's -y is up
     up = _axis_angle(rig.cameras[0].R[2], math.radians(lrng.uniform(-3, 3))) @ up
     az = lrng.uniform(0, 2 * math.pi)
@@ -601,8 +601,8 @@ def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noi
 
             def shoot(i, pl=pl, shade=shade):
                 rad = render_view(views[i], board, pl.R, pl.t, shade)
-                img = _expose(rad, gains[i], uplook._rng(seed, 21, pl.index, i) if noise else None, bit_depth)
-                uplook._write_png(root / names[i] / f"{pl.index:06d}.png", img)
+                img = _expose(rad, gains[i], seeded_rng(seed, 21, pl.index, i) if noise else None, bit_depth)
+                write_png(root / names[i] / f"{pl.index:06d}.png", img)
 
             jobs = [pool.submit(shoot, i) for i in range(len(names))]
             for cam in rig:
@@ -618,7 +618,7 @@ def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noi
     # truth, in camera 1's frame
     rig1, R1, t1 = _to_first(rig)
     save_rig(rig1, root / "cameras_true.toml", format="anipose")
-    uplook._write_toml(root / "board.toml", board_document(board))
+    write_toml(root / "board.toml", board_document(board))
     pose_rows = []
     for pl in placements:
         R = R1 @ pl.R
@@ -634,7 +634,7 @@ def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noi
     dists = np.array([pl.distance_m for pl in placements])
     hist = {str(k): int(sum(v == k for v in views_per)) for k in range(len(names) + 1)}
     full_hist = {str(k): int(sum(v == k for v in full_views)) for k in range(len(names) + 1)}
-    uplook._write_toml(root / "truth.toml", {
+    write_toml(root / "truth.toml", {
         "format": TRUTH_FORMAT,
         "generator": "chutescope.core.synth.calibration_footage.make_calibration_footage",
         "seed": seed,
@@ -672,7 +672,7 @@ def _write(root: Path, rig: Rig, board: Board, gains, *, n_placements, seed, noi
                        "tilt_deg_min_max": [float(tilts.min()), float(tilts.max())],
                        "distance_m_min_max": [float(dists.min()), float(dists.max())]},
         "sensor": {"bit_depth": bit_depth, "full_scale_dn": 2 ** bit_depth - 1,
-                   "model": "as the uplook take (uplook._expose), scaled to bit_depth; gain pattern per camera "
+                   "model": "as the uplook take (synth.sensor.expose), scaled to bit_depth; gain pattern per camera "
                             "when given"},
     })
     return {"cameras": names, "board": board, "placements": placements, "visible": visible, "coverage": coverage,

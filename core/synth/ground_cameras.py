@@ -27,7 +27,7 @@ aim error (three sinusoids per axis, ~20 px at 480 rows), so the system wanders 
 by tens of pixels; the gimbal file records that pointing with encoder noise (0.002 deg, 1
 sigma, per axis and frame). Each camera's focal length is fixed, chosen so the system spans
 about a third of the frame height at its range in mid-take. The footage is rendered through
-core.gimbal.camera_pointed(calibrated camera, true azimuth, true elevation); the calibration
+core.footage.gimbal.camera_pointed(calibrated camera, true azimuth, true elevation); the calibration
 holds each camera at azimuth = elevation = 0 (R = pointing_rotation(0, 0), t = -R C, no
 distortion).
 
@@ -53,11 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, Rig
+from ..geometry.camera import Camera, Rig
 from ..errors import InputError
-from ..gimbal import GimbalHistory, camera_pointed, pointing_rotation, write_gimbal_csv
-from ..staged_output import check_new_folder, write_folder
-from ..take import FORMAT, TAKE_FILE
+from ..footage.gimbal import GimbalHistory, camera_pointed, pointing_rotation, write_gimbal_csv
+from ..runtime.staged_output import check_new_folder, write_folder
+from ..footage.take import FORMAT, TAKE_FILE
 from .truth_files import write_csv as _write_csv, write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
@@ -713,7 +713,7 @@ def make_ground_take(out_dir, *, n_cameras: int = 3, width: int = 640, height: i
 
 def _write_take(root: Path, *, n_cameras, width, height, fps, n_frames, seed, second_parachute, lose,
                 short_frames, noise, duration_s, gimbal_short_s) -> None:
-    from ..rig_io import save_rig
+    from ..geometry.rig_io import save_rig
 
     g = _rng(seed, 0)
     motion = SystemMotion(start_altitude_m=max(MIN_START_ALTITUDE_M, END_ALTITUDE_M + DESCENT_M_S * duration_s),
@@ -944,7 +944,7 @@ def _truth_document(rig: Rig, motion: SystemMotion, *, lose, release_s, extra_fi
                                     "what an ideal silhouette-centroid tracker measures. It differs from the "
                                     "projected centre (pixels_{camera}.csv) by perspective: up to ~0.2 px for the "
                                     "oblate canopy seen obliquely from the nearest camera, ~0.01 px for the payload"},
-            "gimbal_true": {"path": "{camera}_gimbal_true.csv", "format": "core.gimbal",
+            "gimbal_true": {"path": "{camera}_gimbal_true.csv", "format": "core.footage.gimbal",
                             "about": "the pointing the footage was rendered with (every frame)"},
             **extra_files,
         },

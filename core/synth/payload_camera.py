@@ -45,10 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, Rig
+from ..geometry.camera import Camera, Rig
 from ..errors import InputError
-from ..staged_output import check_new_folder, write_folder
-from ..take import FORMAT, TAKE_FILE
+from ..runtime.staged_output import check_new_folder, write_folder
+from ..footage.take import FORMAT, TAKE_FILE
 from .truth_files import write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
@@ -602,7 +602,7 @@ def make_payload_camera_take(out_dir, *, width: int = 600, height: int = 400, n_
 def _write_take(root: Path, *, width, height, n_frames, fps, seed, glare, occlusion, noise) -> None:
     import cv2
 
-    from ..rig_io import save_rig
+    from ..geometry.rig_io import save_rig
 
     D = TRAILING_DISTANCE_M
     cam = payload_camera(width, height, seed)

@@ -1,4 +1,4 @@
-"""Accuracy of a synthetic uplook take's products (core/products_job.py) against its truth:
+"""Accuracy of a synthetic uplook take's products (core/products/products_job.py) against its truth:
 
     products_accuracy(take_root, products_dir) -> dict
 

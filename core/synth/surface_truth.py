@@ -1,5 +1,5 @@
 """True velocities on the canopy of a synthetic uplook take (core/synth/uplook.py), to measure
-the canopy-velocity methods (core/canopy_velocity.py) against.
+the canopy-velocity methods (core/products/canopy_velocity.py) against.
 
 truth/canopy/NNNNNN.ply is the canopy mesh of slot NNNNNN with the same triangles in every
 slot, so a fabric point keeps its triangle and barycentric coordinates: its true motion from
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera
+from ..geometry.camera import Camera
 from ..errors import InputError
-from ..rotation import rot_z, rotation_from_rodrigues
+from ..geometry.rotation import rot_z, rotation_from_rodrigues
 from .uplook import vehicle_to_world
 
 
@@ -170,7 +170,7 @@ def true_rigid_velocity(take_root: str | Path, frame_k: int, points_xyz: np.ndar
     confluence = np.asarray(truth["parachute"]["confluence_world"], dtype=float)
 
     def canopy_to_world(slot: int, twist_slot: int) -> np.ndarray:
-        # uplook's _Scene: R_wc = R_wv Rvec(swing_x, swing_y, 0) Rz(twist)
+        # uplook's Scene: R_wc = R_wv Rvec(swing_x, swing_y, 0) Rz(twist)
         swing = np.radians([float(motion[slot]["swing_x_deg"]), float(motion[slot]["swing_y_deg"]), 0.0])
         return R_wv @ rotation_from_rodrigues(swing) @ rot_z(np.radians(float(motion[twist_slot]["twist_deg"])))
 

@@ -38,12 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, Rig
+from ..geometry.camera import Camera, Rig
 from ..errors import InputError
-from ..rotation import rot_x, rot_y, rot_z, rotation_from_rodrigues
-from ..staged_output import check_new_folder, write_folder
-from ..take import FORMAT, TAKE_FILE
+from ..geometry.rotation import rot_x, rot_y, rot_z, rotation_from_rodrigues
+from ..runtime.staged_output import check_new_folder, write_folder
+from ..footage.take import FORMAT, TAKE_FILE
 from . import dgb_canopy as dgb
+from .sensor import CONVERSION_DN_PER_E, EXPOSURE_DN, FULL_SCALE, READ_NOISE_DN  # noqa: F401  (the take's sensor)
+from .sensor import expose as _expose, seeded_rng as _rng, write_png as _write_png
 from .truth_files import write_csv as _write_csv, write_toml as _write_toml
 
 TRUTH_FORMAT = "chutescope-truth/1"
@@ -57,11 +59,6 @@ CONVERGENCE_M = 45.0
 SUPERSAMPLE = 2
 CHUNK_RAYS = 1 << 22      # rays per block of _CameraView's precomputation (memory bound)
 
-# sensor (12-bit, IDT OS-10 class)
-FULL_SCALE = 4095
-EXPOSURE_DN = 3900.0        # DN for radiance 1.0 at gain 1
-CONVERSION_DN_PER_E = 0.25  # shot noise: variance (DN^2) = CONVERSION * mean (DN)
-READ_NOISE_DN = 2.0
 PRNU = 0.02                 # per-pixel gain non-uniformity (1 sigma)
 COLUMN_GAIN = 0.01          # per-column gain structure (1 sigma)
 VIGNETTING = 0.22           # gain loss in the image corners
@@ -73,10 +70,6 @@ JITTER_MAX_S = 5e-6
 SKY_LEVEL, SKY_GRADIENT = 0.84, 0.07
 LINE_RADIANCE = 0.10
 HARDWARE_RADIANCE = (0.06, 0.05)
-
-
-def _rng(seed: int, *key: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), *[int(k) for k in key]])
 
 
 # ---- rig --------------------------------------------------------------------------------------
@@ -234,7 +227,7 @@ def _draw_motion(seed: int, rig: Rig, dims, shape, n_frames: int, fps: float) ->
 
 
 # ---- scene ------------------------------------------------------------------------------------
-class _Scene:
+class Scene:
     """The canopy at one instant, in the world frame."""
 
     def __init__(self, dims, shape, motion: Motion, t: float, R_wv, t_wv, confluence_v):
@@ -377,7 +370,7 @@ def _line_transmission(view: _CameraView, segments: np.ndarray, diameter: float,
     return np.exp(log_t)
 
 
-def _render(view: _CameraView, scene_rt, scene: _Scene, ids: dict, tex: dgb.FabricTexture,
+def _render(view: _CameraView, scene_rt, scene: Scene, ids: dict, tex: dgb.FabricTexture,
             light: np.ndarray, shape: dgb.InflatedShape, lines: bool = True) -> np.ndarray:
     """Radiance image (H, W) in [0, 1] of one camera (without the thin lines if not `lines`)."""
     import open3d as o3d
@@ -426,14 +419,6 @@ def gain_pattern(cam: Camera, seed: int, index: int) -> np.ndarray:
     prnu = 1 + PRNU * rng.standard_normal((H, W))
     cols = 1 + COLUMN_GAIN * rng.standard_normal(W)
     return (vign * prnu * cols[None, :]).astype(np.float32)
-
-
-def _expose(radiance: np.ndarray, gain: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-    mean = EXPOSURE_DN * gain.astype(np.float64) * radiance
-    if rng is not None:
-        sigma = np.sqrt(np.maximum(mean, 0) * CONVERSION_DN_PER_E + READ_NOISE_DN ** 2)
-        mean = mean + sigma * rng.standard_normal(mean.shape)
-    return np.clip(np.rint(mean), 0, FULL_SCALE).astype(np.uint16)
 
 
 def _card_illumination(cam: Camera, rng: np.random.Generator) -> np.ndarray:
@@ -533,13 +518,6 @@ def projected_area(mesh: dgb.CanopyMesh, vertices: np.ndarray, axis_R: np.ndarra
 
 
 # ---- writing ----------------------------------------------------------------------------------
-def _write_png(path: Path, img: np.ndarray) -> None:
-    import cv2
-
-    if not cv2.imwrite(str(path), img):
-        raise InputError("cannot write the image", path=path, fix="check the disk space and permissions")
-
-
 def _write_ply(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
     import open3d as o3d
 
@@ -577,7 +555,7 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     through the true cameras with the take's gain patterns (calibration_footage.py), named in
     take.toml's [calibration_footage]. flat_cards: gray and white flat-field cards per camera
     (each kind); the first N_CARDS are the same images whatever the number, and more cards
-    average the flat-field estimate's noise down as 1/sqrt(n) (core/flat_field.py).
+    average the flat-field estimate's noise down as 1/sqrt(n) (core/footage/flat_field.py).
     suspension_lines=False leaves out the thin lines (suspension lines and gap radials), which
     cross the vent hole in nearly every view: a take to measure trackers on an unoccluded vent."""
     _check_args(width, height, n_frames, fps, seed, drops_per_camera)
@@ -600,7 +578,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
                 calibration_placements: int = 0, flat_cards: int = N_CARDS, suspension_lines: bool = True) -> None:
     import open3d as o3d
 
-    from ..rig_io import save_rig
+    from ..geometry.rig_io import save_rig
 
     dims, shape = dgb.DGBDimensions(), dgb.InflatedShape()
     true_rig = aspire_rig(width, height, seed)
@@ -660,7 +638,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     with ThreadPoolExecutor(max_workers=len(names)) as pool:
         for k in range(n_frames):
             t = float(slot_t[k])
-            sc = _Scene(dims, shape, motion, t, R_wv, t_wv, confluence_v)
+            sc = Scene(dims, shape, motion, t, R_wv, t_wv, confluence_v)
             rt = o3d.t.geometry.RaycastingScene()
             ids = {"canopy": rt.add_triangles(o3d.core.Tensor(sc.vertices.astype(np.float32)),
                                               o3d.core.Tensor(sc.mesh.triangles.astype(np.uint32))),
@@ -714,7 +692,7 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
         make_calibration_footage(root / "calibration", true_rig, calibration_board(true_rig),
                                  n_placements=calibration_placements, seed=seed, noise=noise, gain=gains)
 
-    sc0 = _Scene(dims, shape, motion, 0.0, R_wv, t_wv, confluence_v)
+    sc0 = Scene(dims, shape, motion, 0.0, R_wv, t_wv, confluence_v)
     prof = sc0.mesh.profile
     ring_c = (R_wv @ np.zeros(3) + t_wv)
     # keys that are not there at the defaults keep the default take byte for byte as before

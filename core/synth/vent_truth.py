@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..rig_io import load_rig
+from ..geometry.rig_io import load_rig
 from . import dgb_canopy as dgb
-from .uplook import Motion, _Scene, vehicle_to_world
-from ..take_paths import TakePaths
+from .uplook import Motion, Scene, vehicle_to_world
+from ..footage.take_paths import TakePaths
 
 
 @dataclass
@@ -56,7 +56,7 @@ def vent_views(take_root: str | Path) -> VentViews:
     radius = {c.name: np.zeros(len(slots)) for c in rig}
     crossing = {c.name: np.zeros(len(slots), int) for c in rig}
     for j, k in enumerate(slots):
-        sc = _Scene(dims, shape, motion, k / fps, R_wv, t_wv, confluence_v)
+        sc = Scene(dims, shape, motion, k / fps, R_wv, t_wv, confluence_v)
         if np.linalg.norm(xyz[j] - sc.vent) > 1e-4:
             raise ValueError(f"{root}: rebuilt scene of slot {k} does not match truth/vent.csv")
         rim = sc.vertices[sc.mesh.ring("vent")]
@@ -89,8 +89,8 @@ def vent_track_accuracy(take_root: str | Path, tracks_dir: str | Path | None = N
     and the distance-smoothed points against the true centre, split into depth (along the
     line of sight from the rig origin) and lateral (across it), beside what the rig geometry
     allows with the measured 2D error: sigma^2 (J^T J)^-1 of the views used, per frame."""
-    from ..camera import Rig
-    from ..track_files import read_track_2d_csv, read_track_csv
+    from ..geometry.camera import Rig
+    from ..tracking.track_files import read_track_2d_csv, read_track_csv
 
     root = Path(take_root)
     tdir = Path(tracks_dir) if tracks_dir else TakePaths.of(root).tracks

@@ -6,7 +6,7 @@ bpy = pytest.importorskip("bpy")
 
 
 def test_calibrate_rig_operator_updates_cameras(clean_blend, tmp_path):
-    from chutescope.core.rig_io import load_rig
+    from chutescope.core.geometry.rig_io import load_rig
     from chutescope.core.synth.uplook import make_uplook_take
 
     take = make_uplook_take(tmp_path / "take", width=480, height=300, n_frames=5, drops_per_camera=1,

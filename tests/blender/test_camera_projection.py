@@ -6,8 +6,8 @@ bpy = pytest.importorskip("bpy")
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-from chutescope.core.blender_camera import camera_from_matrix_world, camera_view_to_pixels  # noqa: E402
-from chutescope.core.camera import Camera  # noqa: E402
+from chutescope.core.geometry.blender_camera import camera_from_matrix_world, camera_view_to_pixels  # noqa: E402
+from chutescope.core.geometry.camera import Camera  # noqa: E402
 
 
 def _random_camera(rng, name, width, height, fy_over_fx):

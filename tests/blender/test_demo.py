@@ -12,8 +12,8 @@ bpy = pytest.importorskip("bpy")
 
 def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
     from chutescope.cli.main import main
-    from chutescope.core.aligned_footage import display_frame
-    from chutescope.core.take import load_take
+    from chutescope.core.footage.aligned_footage import display_frame
+    from chutescope.core.footage.take import load_take
 
     assert main(["demo", str(tmp_path / "demo"), "--width", "160", "--height", "100", "--frames", "8"]) == 0
     out = capsys.readouterr().out
@@ -48,7 +48,7 @@ def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Vector
 
-    from chutescope.core.blender_camera import camera_view_to_pixels
+    from chutescope.core.geometry.blender_camera import camera_view_to_pixels
 
     vent = {int(r["frame"]): [float(r[a]) for a in "xyz"]
             for r in csv.DictReader(open(take.root / "truth" / "vent.csv"))}

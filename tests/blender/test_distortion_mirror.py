@@ -13,8 +13,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core.blender_camera import blender_camera_params  # noqa: E402
-from chutescope.core.camera import Camera  # noqa: E402
+from chutescope.core.geometry.blender_camera import blender_camera_params  # noqa: E402
+from chutescope.core.geometry.camera import Camera  # noqa: E402
 
 
 def _render_undistorted(clip, width, height, out_path):

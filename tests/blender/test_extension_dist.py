@@ -94,7 +94,7 @@ def test_zip_installs_enables_and_imports_a_take_in_a_clean_user_folder(linux_zi
 
 
 def _check_install(res, user, take):
-    from chutescope.core.take import load_take
+    from chutescope.core.footage.take import load_take
 
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")]
     assert res.returncode == 0 and lines, res.stdout[-3000:] + res.stderr[-3000:]

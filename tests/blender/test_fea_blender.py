@@ -4,7 +4,7 @@ surface keyed to alignment.json at each compared frame and the measured cloud co
 core's signed distances; a time series shows its steps in turn; moving the FEA object and
 pressing Compare Moved Overlay changes the frame's mean by the offset; bad input is reported.
 
-The take data and the hat surface come from tests/core/test_fea_follow.py: the points lie at
+The take data and the hat surface come from tests/core/fea/test_fea_follow.py: the points lie at
 known heights over the flat crown, whose normal is the canopy axis, so a move of delta along
 the axis changes every signed distance by exactly -delta."""
 from __future__ import annotations
@@ -17,10 +17,10 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core import fea_overlay as fo  # noqa: E402
-from chutescope.core.take import create_take  # noqa: E402
+from chutescope.core.fea import fea_overlay as fo  # noqa: E402
+from chutescope.core.footage.take import create_take  # noqa: E402
 
-from ..core.test_fea_follow import (FRAMES, N_PER_FRAME, NO_VENT_FRAME, OFFSETS, hat_mesh,  # noqa: E402
+from ..core.fea.test_fea_follow import (FRAMES, N_PER_FRAME, NO_VENT_FRAME, OFFSETS, hat_mesh,  # noqa: E402
                                     write_ply, write_take_data)
 from .test_products import _rig  # noqa: E402
 
@@ -31,7 +31,7 @@ N_SETS = 5
 
 def _sources(root):
     import cv2
-    from chutescope.core.rig_io import save_rig
+    from chutescope.core.geometry.rig_io import save_rig
 
     rig = _rig()
     save_rig(rig, root / "calibration.toml")

@@ -6,8 +6,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core.blender_camera import matrix_world  # noqa: E402
-from chutescope.core.take import load_take  # noqa: E402
+from chutescope.core.geometry.blender_camera import matrix_world  # noqa: E402
+from chutescope.core.footage.take import load_take  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -52,8 +52,8 @@ def test_gimbal_cameras_follow_their_recorded_pointing(ground_scene, ground_take
 
 def test_system_tracks_become_empties(ground_scene, ground_take):
     from chutescope.addon.track_empties import scene_track_objects, track_values_at
-    from chutescope.core.system_track_job import run_system_tracking
-    from chutescope.core.track_files import read_track_csv
+    from chutescope.core.tracking.system_track_job import run_system_tracking
+    from chutescope.core.tracking.track_files import read_track_csv
 
     run_system_tracking(ground_take)
     assert bpy.ops.chutescope.import_tracks() == {"FINISHED"}
@@ -95,7 +95,7 @@ def test_compute_products_on_a_ground_take_writes_the_system_products(ground_sce
 
 @pytest.fixture(scope="module")
 def payload_take(tmp_path_factory):
-    from chutescope.core.canopy_relative_job import run_canopy_relative
+    from chutescope.core.tracking.canopy_relative_job import run_canopy_relative
     from chutescope.core.synth.payload_camera import make_payload_camera_take
 
     take = load_take(make_payload_camera_take(tmp_path_factory.mktemp("payload") / "take", width=300, height=200,
@@ -108,7 +108,7 @@ def test_canopy_relative_empty_carries_position_and_twist(clean_blend, payload_t
     import math
 
     from chutescope.addon.scene_builder import build_take_scene
-    from chutescope.core.canopy_relative_pose import read_canopy_relative
+    from chutescope.core.tracking.canopy_relative_pose import read_canopy_relative
 
     scene = bpy.context.scene
     scene.chutescope.take_path = str(payload_take.file)

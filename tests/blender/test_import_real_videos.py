@@ -3,7 +3,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from ..core.test_real_caliscope import caliscope_take  # noqa: E402,F401  (fixture)
+from ..core.geometry.test_real_caliscope import caliscope_take  # noqa: E402,F401  (fixture)
 
 
 def test_real_videos_become_camera_backgrounds(clean_blend, caliscope_take):

@@ -7,9 +7,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core.take import create_take  # noqa: E402
+from chutescope.core.footage.take import create_take  # noqa: E402
 
-from ..core.test_take import ANIPOSE_TOML, _png_folder  # noqa: E402
+from ..core.footage.test_take import ANIPOSE_TOML, _png_folder  # noqa: E402
 
 
 @pytest.fixture
@@ -68,7 +68,7 @@ def test_import_take_reports_a_bad_take_without_raising(clean_blend, tmp_path):
 
 
 def test_blend_command_writes_a_scene_that_reopens(take_with_drop, tmp_path):
-    from chutescope.addon.batch import build_blend
+    from chutescope.cli.blend_file import build_blend
 
     out = tmp_path / "scene.blend"
     build_blend(take_with_drop.root, out)

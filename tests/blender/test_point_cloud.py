@@ -12,8 +12,8 @@ bpy = pytest.importorskip("bpy")
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Matrix, Vector  # noqa: E402
 
-from chutescope.core.blender_camera import camera_view_to_pixels  # noqa: E402
-from chutescope.core.cloud_store import Cloud, FrameClouds, frame_file, write_frame_clouds  # noqa: E402
+from chutescope.core.geometry.blender_camera import camera_view_to_pixels  # noqa: E402
+from chutescope.core.reconstruction.cloud_store import Cloud, FrameClouds, frame_file, write_frame_clouds  # noqa: E402
 from chutescope.core.errors import InputError  # noqa: E402
 
 pytestmark = pytest.mark.blender
@@ -240,9 +240,9 @@ def test_panel_draws(clean_blend, tmp_path, checking_panel):
 
 @pytest.fixture
 def small_take(tmp_path):
-    from chutescope.core.take import create_take
+    from chutescope.core.footage.take import create_take
 
-    from ..core.test_take import ANIPOSE_TOML, _png_folder
+    from ..core.footage.test_take import ANIPOSE_TOML, _png_folder
 
     root = tmp_path / "rec"
     root.mkdir()
@@ -298,13 +298,13 @@ def test_points_project_through_the_scene_cameras_where_the_core_projects_them(c
 
 @pytest.fixture
 def fake_reconstruct_job(monkeypatch):
-    """A stand-in core.reconstruct_job: writes clouds like the real one and reports progress."""
+    """A stand-in core.reconstruction.reconstruct_job: writes clouds like the real one and reports progress."""
     calls = {}
 
     def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, config=None, progress=None):
         from pathlib import Path
 
-        from chutescope.core.take import load_take
+        from chutescope.core.footage.take import load_take
 
         t = load_take(take)
         calls.update(take=take, frames=frames, workers=workers, scheduler=scheduler, config=config)
@@ -319,9 +319,9 @@ def fake_reconstruct_job(monkeypatch):
                 progress(i + 1, len(done))
         return {"frames_done": done, "frames_failed": [], "clouds_dir": str(t.analysis_dir / "clouds")}
 
-    from chutescope.core import reconstruct_job
+    from chutescope.core.reconstruction import reconstruct_job
 
-    module = types.ModuleType("chutescope.core.reconstruct_job")
+    module = types.ModuleType("chutescope.core.reconstruction.reconstruct_job")
     module.run_reconstruction = run_reconstruction
     module.ReconstructConfig = module.Config = reconstruct_job.ReconstructConfig
 
@@ -330,7 +330,7 @@ def fake_reconstruct_job(monkeypatch):
                                   scheduler=config.scheduler, config=config, progress=progress)
 
     module.run = run_job
-    monkeypatch.setitem(sys.modules, "chutescope.core.reconstruct_job", module)
+    monkeypatch.setitem(sys.modules, "chutescope.core.reconstruction.reconstruct_job", module)
     return calls
 
 
@@ -345,7 +345,7 @@ def test_reconstruct_operator_runs_the_job_and_imports_the_clouds(clean_blend, s
     assert bpy.ops.chutescope.reconstruct() == {"FINISHED"}
     assert fake_reconstruct_job["frames"] == [1, 2] and fake_reconstruct_job["workers"] is None
     # the preferences' defaults (Blender keeps none for an add-on registered without addon_utils)
-    from chutescope.core.sift_options import SiftOptions
+    from chutescope.core.reconstruction.sift_options import SiftOptions
     assert fake_reconstruct_job["config"].options.sift == SiftOptions() and fake_reconstruct_job["scheduler"] is None
     assert state.status == "done" and "2 frames reconstructed" in state.message
     clouds = {o["chutescope_kind"]: o for o in scene_clouds(scene)}
@@ -368,7 +368,7 @@ def test_reconstruct_operator_reports_errors_without_raising_inside_blender(clea
     assert state.status == "failed" and "no features" in state.message
     with pytest.raises(RuntimeError, match="no finished point clouds"):
         bpy.ops.chutescope.import_clouds()
-    monkeypatch.setitem(sys.modules, "chutescope.core.reconstruct_job", None)  # not installed / not written
+    monkeypatch.setitem(sys.modules, "chutescope.core.reconstruction.reconstruct_job", None)  # not installed / not written
     with pytest.raises(RuntimeError, match="reconstruction is not available"):
         bpy.ops.chutescope.reconstruct()
 
@@ -435,7 +435,7 @@ def test_a_file_saved_while_a_step_ran_opens_without_a_running_step(clean_blend,
 
 def test_export_panel_writes_the_clouds_as_ply(clean_blend, small_take, tmp_path):
     from chutescope.addon.scene_builder import build_take_scene
-    from chutescope.core.ply_export import read_cloud_ply
+    from chutescope.core.reconstruction.ply_export import read_cloud_ply
 
     scene = bpy.context.scene
     build_take_scene(small_take, scene, footage=False)

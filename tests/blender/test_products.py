@@ -21,10 +21,10 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core.camera import Camera, Rig  # noqa: E402
-from chutescope.core.products_job import AREA_COLUMNS, SKIRT_COLUMNS, TILT_COLUMNS, VELOCITY_COLUMNS  # noqa: E402
-from chutescope.core.rig_io import save_rig  # noqa: E402
-from chutescope.core.take import create_take  # noqa: E402
+from chutescope.core.geometry.camera import Camera, Rig  # noqa: E402
+from chutescope.core.products.products_job import AREA_COLUMNS, SKIRT_COLUMNS, TILT_COLUMNS, VELOCITY_COLUMNS  # noqa: E402
+from chutescope.core.geometry.rig_io import save_rig  # noqa: E402
+from chutescope.core.footage.take import create_take  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -93,7 +93,7 @@ def _cell(v):
 
 
 def _write(path, columns, rows):
-    """As core/products_job.py writes: csv quoting (a status with commas is one quoted cell)."""
+    """As core/products/products_job.py writes: csv quoting (a status with commas is one quoted cell)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
@@ -312,7 +312,7 @@ def test_import_again_replaces_the_keys_and_drops_what_is_gone(scene, small_take
 def test_skirt_curves_hold_each_contour_and_show_it_on_its_frame_in_the_world_frame(scene, small_take):
     from chutescope.addon.skirt_curves import (PROFILE_RESOLUTION, contour_frames, contour_points, set_skirt_display,
                                                skirt_display, skirt_object)
-    from chutescope.core.track_files import Track3D, write_track_csv
+    from chutescope.core.tracking.track_files import Track3D, write_track_csv
 
     write_products(small_take)
     bpy.ops.chutescope.import_products()
@@ -504,7 +504,7 @@ def test_operators_need_an_imported_take(clean_blend):
 
 
 def _fake_products_job(monkeypatch, run):
-    module = types.ModuleType("chutescope.core.products_job")
+    module = types.ModuleType("chutescope.core.products.products_job")
 
     class ProductsConfig:
         def __init__(self, d):
@@ -516,7 +516,7 @@ def _fake_products_job(monkeypatch, run):
 
     module.ProductsConfig, module.run_products = ProductsConfig, run
     module.Config, module.run = ProductsConfig, run   # core.jobs' entry
-    monkeypatch.setitem(sys.modules, "chutescope.core.products_job", module)
+    monkeypatch.setitem(sys.modules, "chutescope.core.products.products_job", module)
 
 
 def test_compute_products_passes_the_settings_and_imports_the_result(scene, small_take, monkeypatch, tmp_path):
@@ -632,10 +632,10 @@ def analysed_uplook(tmp_path_factory):
     vent tracked (about 8 s)."""
     import shutil
 
-    from chutescope.core.reconstruct_job import ReconstructConfig, run_reconstruction
+    from chutescope.core.reconstruction.reconstruct_job import ReconstructConfig, run_reconstruction
     from chutescope.core.synth.uplook import make_uplook_take
-    from chutescope.core.take import load_take
-    from chutescope.core.track_job import TrackConfig, run_tracking
+    from chutescope.core.footage.take import load_take
+    from chutescope.core.tracking.track_job import TrackConfig, run_tracking
 
     root = make_uplook_take(tmp_path_factory.mktemp("uplook") / "take", width=320, height=200, n_frames=5,
                             drops_per_camera=0).parent

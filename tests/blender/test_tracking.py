@@ -16,12 +16,11 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from chutescope.core.camera import Camera, Rig  # noqa: E402
+from chutescope.core.geometry.camera import Camera, Rig  # noqa: E402
 from chutescope.core.errors import InputError  # noqa: E402
-from chutescope.core.rig_io import save_rig  # noqa: E402
-from chutescope.core.take import create_take  # noqa: E402
-from chutescope.core.track_files import (  # noqa: E402
-    Track2D, Track3D, read_track_csv, write_track_2d_csv, write_track_csv)
+from chutescope.core.geometry.rig_io import save_rig  # noqa: E402
+from chutescope.core.footage.take import create_take  # noqa: E402
+from chutescope.core.tracking.track_files import Track2D, Track3D, read_track_csv, write_track_2d_csv, write_track_csv
 
 pytestmark = pytest.mark.blender
 
@@ -395,7 +394,7 @@ def test_push_vent_operator_round_trips_the_2d_file(scene, ring_take):
 
 
 def _fake_track_job(monkeypatch, run):
-    module = types.ModuleType("chutescope.core.track_job")
+    module = types.ModuleType("chutescope.core.tracking.track_job")
 
     class TrackConfig:
         def __init__(self, d):
@@ -411,7 +410,7 @@ def _fake_track_job(monkeypatch, run):
         return run(take, target="vent", start=config.d.pop("start", None), config=config, progress=progress)
 
     module.Config, module.run = TrackConfig, run_job
-    monkeypatch.setitem(sys.modules, "chutescope.core.track_job", module)
+    monkeypatch.setitem(sys.modules, "chutescope.core.tracking.track_job", module)
 
 
 def test_track_vent_runs_the_core_job_and_imports_its_tracks(scene, ring_take, monkeypatch):

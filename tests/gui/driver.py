@@ -151,7 +151,7 @@ def import_take():
 
 
 def finished_frames():
-    from chutescope.core.cloud_store import finished_frames as ff
+    from chutescope.core.reconstruction.cloud_store import finished_frames as ff
     from pathlib import Path
     d = Path(TAKE).parent / "analysis" / "clouds"
     return ff(d) if d.is_dir() else []

@@ -1,0 +1,1 @@
+"""Rig calibration from target-board footage: board detection (boards/), the joint fit, its job and its overlays."""

@@ -1,0 +1,1 @@
+"""The FEA overlay: the mesh aligned with the reconstruction and the signed distances between them."""

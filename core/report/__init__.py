@@ -1,0 +1,1 @@
+"""The take report: TAKE/analysis/report.html from every result on disk."""
