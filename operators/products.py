@@ -12,7 +12,7 @@ from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError, InputError
 from ..core.jobs import run_job_at
 
-REPORT_FILE = "report.html"   # core/report/take_report.py REPORT_FILE, under TAKE/analysis/
+REPORT_FILE = "report.html"   # core/report/context.py REPORT_FILE, under TAKE/analysis/
 
 
 def import_products(operator, context, take) -> set:

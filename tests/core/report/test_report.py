@@ -23,7 +23,8 @@ import tomli_w
 
 from chutescope.core.reconstruction.cloud_store import Cloud, FrameClouds, write_failure, write_frame_clouds
 from chutescope.core.products.plots.product_plots import Plots, plot_products, plot_reconstruction_stats, reconstruction_stats
-from chutescope.core.report.take_report import fmt, report_context, write_report
+from chutescope.core.report.format import fmt
+from chutescope.core.report.take_report import report_context, write_report
 from chutescope.core.synth.uplook import make_uplook_take
 from chutescope.core.geometry.rig_io import load_rig
 from chutescope.core.tracking.track_files import TRACK_2D_COLUMNS, TRACK_COLUMNS
@@ -456,7 +457,7 @@ def _section(ctx: dict, anchor: str) -> dict:
 
 
 def test_target_verdict_follows_the_numbers():
-    from chutescope.core.report.take_report import target_verdict
+    from chutescope.core.report.format import target_verdict
 
     assert target_verdict(100, 3.216, 0.93, 2.0) == "fail"
     assert target_verdict(100, 1.49, 1.0, 2.0) == "pass"
@@ -557,7 +558,7 @@ def test_product_key_figures_are_condensed_with_failures_per_reason(full_take, t
 
 
 def test_frame_lists_and_failure_kinds():
-    from chutescope.core.report.take_report import _failures, _frames_text, _reason_key
+    from chutescope.core.report.format import failure_rows as _failures, frames_text as _frames_text, reason_key as _reason_key
 
     assert _frames_text([9, 3, 4, 5, 11, 12]) == "3–5, 9, 11, 12"
     assert _frames_text(range(0, 40, 2), limit=3) == "0, 2, 4, … (20 in all)"
@@ -624,7 +625,7 @@ def test_velocity_plot_follows_klt_when_cpd_is_wild(tmp_path):
     assert all(e["ylim"] is None and not e["clipped"] for e in close.values())
     assert velocity_clip_text(close) == ""
     # the report says so under the plot
-    from chutescope.core.report.take_report import _caption
+    from chutescope.core.report.products import plot_caption as _caption
 
     assert "clipped" in _caption("velocity", tmp_path / "wild")
     assert "clipped" not in _caption("velocity", tmp_path / "close")
