@@ -55,7 +55,9 @@ from ..reconstruction.cloud_store import finished_frames, frame_file, read_frame
 from ..errors import InputError
 from ..options import check_option_keys
 from ..footage.take import Take
-from .fea_align import FitFrame, brief_report, transform_change, check_near, initial_alignment, align_mesh, align_window, cloud_covariances, line_of_sight_covariances, residuals
+from .fea_align import (align_mesh, align_window, brief_report, check_near, cloud_covariances, initial_alignment,
+                        line_of_sight_covariances, residuals, transform_change)
+from .surface_fit import FitFrame
 from .fea_compare import STAT_COLUMNS, SurfaceQuery, canopy_extent, distance_histogram, distance_stats, transform_points
 from ..meshes.fea_mesh import read_fea_mesh
 from ..tracking.track_job import read_vent_track

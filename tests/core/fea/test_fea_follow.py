@@ -16,7 +16,7 @@ import pytest
 from chutescope.core.fea import fea_overlay as fo
 from chutescope.core.reconstruction.cloud_store import Cloud, FrameClouds, write_frame_clouds
 from chutescope.core.errors import InputError
-from chutescope.core.fea.fea_align import axis_transform
+from chutescope.core.fea.mesh_frame import axis_transform
 from chutescope.core.fea.fea_compare import distance_stats, transform_points
 from chutescope.core.meshes.fea_mesh import SurfaceMesh
 from chutescope.core.tracking.track_files import Track3D, write_track_csv

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from chutescope.core.fea import fea_align as fa
+from chutescope.core.fea import mesh_frame as mf
+from chutescope.core.fea import surface_fit as sf
 from chutescope.core.fea import fea_compare as fc
 from chutescope.core.reconstruction.cloud_store import Cloud, FrameClouds, write_frame_clouds
 from chutescope.core.errors import InputError
@@ -53,7 +55,7 @@ class Scene:
         self.vent = fc.transform_points(self.T_true, np.array([0.0, 0.0, cm.profile["vent_z"]]))
         self.axis = R_wc[:, 2].copy()
         rng = np.random.default_rng(seed)
-        p, n = fa.sample_surface(self.world, np.eye(4), 0.1, seed=seed)
+        p, n = mf.sample_surface(self.world, np.eye(4), 0.1, seed=seed)
         k = len(p) - len(self.world.vertices)
         p, n = p[:k], n[:k]
         seen = np.einsum("ij,ij->i", p, n) > 0          # camera 1 (origin) sees the inside
@@ -104,12 +106,12 @@ def test_signed_distance_sign_and_size(scene):
 
 
 def test_mesh_axis_of_the_canopy(scene):
-    axis, vent, info = fa.mesh_axis(scene.fea)
+    axis, vent, info = mf.mesh_axis(scene.fea)
     assert abs(axis @ [0, 0, 1]) > 1 - 1e-9 and axis[2] > 0          # toward the crown
     assert np.linalg.norm(vent[:2]) < 1e-6
     assert abs(vent[2] - scene.fea.vertices[:, 2].max()) < 1e-9
     # the same from the world copy: its axis is the true world axis
-    a_w, _, _ = fa.mesh_axis(scene.world)
+    a_w, _, _ = mf.mesh_axis(scene.world)
     assert np.degrees(np.arccos(min(1.0, a_w @ scene.axis))) < 1e-6
 
 
@@ -168,7 +170,7 @@ def test_injected_normal_offset(scene):
     al = fa.align_mesh(inflated, scene.cloud, mode="icp", vent_w=scene.vent, axis_w=axis_w, axial="vent")
     d, _ = fc.signed_distance(scene.cloud, inflated, al.transform)
     assert -0.04 < np.mean(d) < -0.01 and "axial" in al.fit["dofs_held"]
-    T_ax = fa.axis_transform(inflated, scene.vent, axis_w)
+    T_ax = mf.axis_transform(inflated, scene.vent, axis_w)
     T_no, info = fa.icp_refine(scene.cloud, inflated, T_ax, hold=("tilt_x", "tilt_y", "lateral_x", "lateral_y",
                                                                   "offset"))
     d, _ = fc.signed_distance(scene.cloud, inflated, T_no)
@@ -179,11 +181,11 @@ def test_skirt_anchor(scene):
     """axial="skirt" holds the FEA skirt at the rim the skirt contour finds in the cloud. The
     contour sits ~0.2 m up the band (core/products/skirt_contour.py: the gore scallops blur the rim), so
     on this canopy the anchor is that far off: reported, not hidden."""
-    a, p, _ = fa.mesh_axis(scene.fea)
-    z = fa.fea_skirt_height(scene.fea, a, p)
+    a, p, _ = mf.mesh_axis(scene.fea)
+    z = mf.fea_skirt_height(scene.fea, a, p)
     prof = scene.canopy.profile
     assert abs(z - (prof["skirt_z"] - p[2])) < 0.05
-    frames = [fa.FitFrame(points=scene.cloud, covariances=None, T_init=fa.axis_transform(scene.fea, scene.vent,
+    frames = [sf.FitFrame(points=scene.cloud, covariances=None, T_init=mf.axis_transform(scene.fea, scene.vent,
                                                                                           scene.axis))]
     sk = fa.measured_skirt_shift(frames, a, p, z)
     assert 0.1 < sk["shift_m"] < 0.3 and sk["rim_points"] > 100
@@ -205,7 +207,7 @@ def reconstructed_cloud(scene, n=1000, line_fraction=0.2, seed=3, match_px=MATCH
     the suspension lines, with the same noise. band_fraction: the share of the surface points
     on the band (r > 6 m; default: by area)."""
     rng = np.random.default_rng(seed)
-    p, nn = fa.sample_surface(scene.world, np.eye(4), 0.1, seed=seed)
+    p, nn = mf.sample_surface(scene.world, np.eye(4), 0.1, seed=seed)
     k = len(p) - len(scene.world.vertices)
     p, nn = p[:k], nn[:k]
     p = p[np.einsum("ij,ij->i", p, nn) > 0]
@@ -270,7 +272,7 @@ def test_weighted_fit_on_a_reconstructed_like_cloud(scene, noisy):
         assert fit["weighted"] and fit["inlier_fraction"] > 0.6
         assert {"axial", "offset", "twist"} <= set(fit["dofs_fitted"])
         assert {"tilt_x", "tilt_y"} <= set(fit["dofs_held"])
-        assert fit["held"]["tilt_x"]["auto_sigma"] > np.radians(fa.AUTO_SIGMA_ANGLE_DEG)
+        assert fit["held"]["tilt_x"]["auto_sigma"] > np.radians(sf.AUTO_SIGMA_ANGLE_DEG)
         o = fit["fitted"]["offset"]
         assert abs(o["value"] + off) < 0.01 and o["sigma"] < 0.005, (off, o)
         assert abs(fit["window"]["weighted_mean_signed_m"] + off) < 0.01
@@ -278,9 +280,9 @@ def test_weighted_fit_on_a_reconstructed_like_cloud(scene, noisy):
         assert 0.7 < fit["scale"] < 1.5         # the covariances describe the noise
         # the twist search's best start is the grid point next to the refined twist (mod a gore)
         search, P = fit["twist_search"], 4.5
-        assert len(search["costs"]) == fa.TWIST_GRID and search["period_deg"] == pytest.approx(P)
+        assert len(search["costs"]) == sf.TWIST_GRID and search["period_deg"] == pytest.approx(P)
         phase = (np.degrees(fit["fitted"]["twist"]["value"]) - search["start_deg"] + P / 2) % P - P / 2
-        assert abs(phase) <= P / fa.TWIST_GRID, (phase, search)
+        assert abs(phase) <= P / sf.TWIST_GRID, (phase, search)
         assert search["start_deg"] > 0      # the true phase is not the FEA file's own (0)
     vent_w = max(results["covariance", o][0][1] for o in (0.0, 0.05))
     vent_u = max(results["none", o][0][1] for o in (0.0, 0.05))
@@ -314,8 +316,8 @@ def test_pooled_window_with_drifting_vent_error(scene):
     for j in range(5):
         x, C = reconstructed_cloud(scene, n=500, line_fraction=0.1, seed=10 + j, match_px=0.08)
         v = scene.vent + (0.06 + 0.02 * j) * scene.axis
-        frames.append(fa.FitFrame(points=x, covariances=C, frame=10 + j,
-                                  T_init=fa.axis_transform(scene.fea, v, v - scene.confluence)))
+        frames.append(sf.FitFrame(points=x, covariances=C, frame=10 + j,
+                                  T_init=mf.axis_transform(scene.fea, v, v - scene.confluence)))
     transforms, info = fa.align_window([scene.fea], frames, ref_frame=12)
     assert sorted(transforms) == [10, 11, 12, 13, 14] and info["ref_frame"] == 12
     assert {"axial", "axial_rate", "twist", "offset"} <= set(info["dofs_fitted"])
@@ -339,9 +341,9 @@ def test_undetermined_fits_are_refused(scene, noisy):
     r, z = np.r_[m["disk"]["r"], m["band"]["r"]], np.r_[m["disk"]["z"], m["band"]["z"]]
     v, t = revolve_profile(r, z, n_azimuth=180)
     smooth = SurfaceMesh(vertices=v, triangles=t)
-    a, p, _ = fa.mesh_axis(smooth)
-    assert fa.gore_period(smooth, a, p)["order"] is None
-    assert fa.gore_period(scene.fea, *fa.mesh_axis(scene.fea)[:2])["order"] == 80
+    a, p, _ = mf.mesh_axis(smooth)
+    assert mf.gore_period(smooth, a, p)["order"] is None
+    assert mf.gore_period(scene.fea, *mf.mesh_axis(scene.fea)[:2])["order"] == 80
     al = fa.align_mesh(smooth, x, mode="icp", vent_w=scene.vent, axis_w=axis_w, covariances=C)
     assert "twist" in al.fit["dofs_held"]
     # ... and fitting it anyway is refused: the normal equations are singular
@@ -351,7 +353,7 @@ def test_undetermined_fits_are_refused(scene, noisy):
     # a cloud of the crown only cannot fix tilt and lateral shift at once
     h, rr, _ = fc.canopy_frame_coordinates(x, scene.vent, scene.axis)
     crown = rr < 3.0
-    T_ax = fa.axis_transform(scene.fea, scene.vent, axis_w)
+    T_ax = mf.axis_transform(scene.fea, scene.vent, axis_w)
     with pytest.raises(InputError, match="not determined"):
         fa.icp_refine(x[crown], scene.fea, T_ax, covariances=C[crown], hold=())
     with pytest.raises(InputError, match="unknown degree"):
@@ -467,7 +469,7 @@ def test_fit_scale_recovers_a_scaled_copy_and_is_held_unless_asked(scene):
     S[:3, 3] = vent - 1.04 * vent
     big = SurfaceMesh(vertices=fc.transform_points(S, scene.fea.vertices), triangles=scene.fea.triangles)
     T_axis = fa.align_mesh(big, scene.cloud, mode="axis", vent_w=scene.vent, axis_w=axis_w).transform
-    frames = [fa.FitFrame(points=scene.cloud, covariances=None, T_init=T_axis)]
+    frames = [sf.FitFrame(points=scene.cloud, covariances=None, T_init=T_axis)]
     held_T, held = fa.align_window([big], frames)
     fit_T, fit = fa.align_window([big], frames, fit_scale=True)
     assert "log_scale" in held["dofs_held"] and "log_scale" in fit["dofs_fitted"]
