@@ -66,7 +66,7 @@ PLOT_CAPTIONS = {
 def product_figures(key: str, pdir: Path, summary_products: dict) -> dict:
     """The key figures of product `key`: {"rows": [(label, value or [value per column])],
     "columns": [column names] or None, "failures": [{method, reason, n, frames, example}]}."""
-    from ..products.plots.product_plots import read_table
+    from ..products.plots.base import read_table
 
     rows, columns, failures, failures_label = [], None, [], "frame sets"
     info = summary_products.get(key) if isinstance(summary_products.get(key), dict) else {}
@@ -254,7 +254,8 @@ def other_figures(name: str, v) -> list[tuple[str, str]]:
 def plot_caption(plot: str, pdir: Path) -> str:
     text = PLOT_CAPTIONS.get(plot, "")
     if plot == "velocity":
-        from ..products.plots.product_plots import read_table, velocity_clip_text, velocity_limits
+        from ..products.plots.base import read_table
+        from ..products.plots.velocity import velocity_clip_text, velocity_limits
 
         try:
             clip = velocity_clip_text(velocity_limits({"KLT": read_table(pdir / "velocity_klt.csv"),
@@ -266,7 +267,7 @@ def plot_caption(plot: str, pdir: Path) -> str:
 
 
 def products_section(ctx: ReportContext) -> dict:
-    from ..products.plots.product_plots import PLOTS_DIR, read_table
+    from ..products.plots.base import PLOTS_DIR, read_table
 
     pdir = ctx.paths.products
     cmd = ctx.cmd("bin/chutescope products TAKE")
@@ -321,7 +322,7 @@ def products_section(ctx: ReportContext) -> dict:
     series_dir = pdir / "series"
     series = sorted(series_dir.glob("*.csv")) if series_dir.is_dir() else []
     if series:
-        from ..products.plots.product_plots import safe_name
+        from ..products.plots.base import safe_name
 
         entry = {"key": "series", "title": "Area and user time series", "files": "series/*.csv", "status": "ok",
                  "figures": [], "plots": [], "skipped": []}

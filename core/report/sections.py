@@ -178,7 +178,7 @@ def pose_correction_summary(ctx: ReportContext, run: dict | None) -> dict | None
 
 
 def reconstruction_section(ctx: ReportContext) -> dict:
-    from ..products.plots.product_plots import plot_reconstruction_stats, reconstruction_stats
+    from ..products.plots.reconstruction import plot_reconstruction_stats, reconstruction_stats
 
     clouds = ctx.paths.clouds
     run_path = ctx.paths.reconstruct_run

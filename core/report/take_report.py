@@ -81,7 +81,8 @@ def report_context(take_dir: str | Path, *, make_plots: bool = True) -> dict:
             ctx.note("plots", f"the product plots could not be drawn: {type(e).__name__}: {e}")
     elif make_plots and (ctx.paths.tracks / "vent.csv").is_file():
         # no products yet, but a vent track: its plot goes where the products' plots will go
-        from ..products.plots.product_plots import Plots, plot_vent, read_table
+        from ..products.plots.base import Plots, read_table
+        from ..products.plots.vent import plot_vent
 
         ctx.plots = Plots()
         try:

@@ -19,7 +19,7 @@ def truth_area_table(truth: dict | None, errors: dict | None) -> tuple[dict | No
     """The area accuracy table from products_summary.json truth.area (and, for what it lacks,
     the errors the report computes from area.csv and truth/area.csv); the verdicts; the
     entries of truth.area not shown."""
-    from ..products.plots.product_plots import AREA_TARGET_PERCENT as lim
+    from ..products.plots.area import AREA_TARGET_PERCENT as lim
 
     truth = truth if isinstance(truth, dict) else {}
     series = [("estimate", "per frame (bias-corrected area)", True),
@@ -165,7 +165,8 @@ def truth_products(ctx: ReportContext, truth, truth_dir: Path | None) -> dict:
     """The accuracy tables of the data products (products_summary.json "truth", the area also
     from truth/area.csv), their verdicts, the area error plot and what else the truth block
     holds."""
-    from ..products.plots.product_plots import area_errors, read_table
+    from ..products.plots.area import area_errors
+    from ..products.plots.base import read_table
 
     truth = truth if isinstance(truth, dict) else ({} if truth is None else {"value": truth})
     tables, verdicts, rest = [], [], {}

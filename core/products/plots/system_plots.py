@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .product_plots import PLOTS_DIR, new_figure, finish_axes, save_figure
+from .base import PLOTS_DIR, finish_axes, new_figure, save_figure
 
 
 def _table(path: Path) -> dict[str, np.ndarray] | None:

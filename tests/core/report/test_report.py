@@ -22,7 +22,9 @@ import pytest
 import tomli_w
 
 from chutescope.core.reconstruction.cloud_store import Cloud, FrameClouds, write_failure, write_frame_clouds
-from chutescope.core.products.plots.product_plots import Plots, plot_products, plot_reconstruction_stats, reconstruction_stats
+from chutescope.core.products.plots.base import Plots
+from chutescope.core.products.plots.product_plots import plot_products
+from chutescope.core.products.plots.reconstruction import plot_reconstruction_stats, reconstruction_stats
 from chutescope.core.report.format import fmt
 from chutescope.core.report.take_report import report_context, write_report
 from chutescope.core.synth.uplook import make_uplook_take
@@ -570,7 +572,8 @@ def test_frame_lists_and_failure_kinds():
 
 
 def test_area_errors_against_the_truth_and_the_area_plot(full_take, tmp_path):
-    from chutescope.core.products.plots.product_plots import _plot_area_error, area_errors, read_table
+    from chutescope.core.products.plots.area import area_errors, plot_area_error as _plot_area_error
+    from chutescope.core.products.plots.base import read_table
 
     area = read_table(full_take / "analysis" / "products" / "area.csv")
     e = area_errors(area, full_take / "truth")
@@ -589,7 +592,7 @@ def test_area_errors_against_the_truth_and_the_area_plot(full_take, tmp_path):
 
 
 def _velocity_tables(tmp_path: Path, cpd_scale: float):
-    from chutescope.core.products.plots.product_plots import read_table
+    from chutescope.core.products.plots.base import read_table
 
     rng = np.random.default_rng(1)
     header = "frame,time_s,n_points,median_speed_m_s,p95_speed_m_s,mean_vx_m_s,mean_vy_m_s,median_speed_rel_m_s"
@@ -606,7 +609,7 @@ def _velocity_tables(tmp_path: Path, cpd_scale: float):
 
 
 def test_velocity_plot_follows_klt_when_cpd_is_wild(tmp_path):
-    from chutescope.core.products.plots.product_plots import velocity_clip_text, velocity_limits
+    from chutescope.core.products.plots.velocity import velocity_clip_text, velocity_limits
 
     wild = _velocity_tables(tmp_path / "wild", 30.0)
     lim = velocity_limits(wild)
