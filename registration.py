@@ -13,13 +13,14 @@ _registered: list = []
 
 def _modules():
     from .addon import properties
-    from .operators import calibrate_rig, cancel_job, export, fea, import_take, look_through, products, reconstruct
-    from .operators import track
+    from .operators import calibrate_rig, cancel_job, clip_guidance, export, fea, import_take, look_through, products
+    from .operators import reconstruct, report, series, track
     from .panels import calibration_panel, export_panel, fea_panel, products_panel, reconstruction_panel
     from .panels import take_panel, tracking_panel
 
-    return (properties, import_take, look_through, calibrate_rig, reconstruct, track, take_panel, calibration_panel,
-            reconstruction_panel, tracking_panel, products, products_panel, fea, fea_panel, export, export_panel,
+    return (properties, import_take, look_through, calibrate_rig, reconstruct, track, clip_guidance, take_panel,
+            calibration_panel, reconstruction_panel, tracking_panel, products, report, series, products_panel, fea,
+            fea_panel, export, export_panel,
             cancel_job)
 
 

@@ -165,3 +165,20 @@ def _footage_size(scene, camera: str, clip) -> tuple[int, int]:
     if size is not None:
         return int(size[0]), int(size[1])
     return int(clip.size[0]), int(clip.size[1])
+
+
+def clip_hints(scene, take, start):
+    """The user's click: markers of a clip track named "vent" at the start frame (the first
+    frame with one when the start is automatic) are the vent's positions there. Returns
+    (hints {camera: [u, v]}, start)."""
+    obs = clip_track_observations(scene, take.rig, take.time_base.n_sets).get("vent")
+    if obs is None:
+        return {}, start
+    seen = np.all(np.isfinite(obs), axis=2)
+    if start is None:
+        frames = np.flatnonzero(seen.any(axis=1))
+        if not len(frames):
+            return {}, start
+        start = int(frames[0])
+    hints = {cam.name: obs[start, v].tolist() for v, cam in enumerate(take.rig) if seen[start, v]}
+    return hints, start

@@ -418,3 +418,49 @@ def compare_unavailable(context) -> str | None:
     if fea_object_at(scene, scene.frame_current) is None:
         return f"Frame {scene.frame_current} was not compared with the FEA mesh"
     return None
+
+
+_MESH_CACHE: dict = {}   # (path, mtime, units) -> SurfaceMesh: a moved comparison re-reads nothing
+
+
+def cached_mesh(path: str, units: str):
+    import os
+
+    from ..core.meshes.fea_mesh import read_fea_mesh
+
+    try:
+        stamp = os.stat(path).st_mtime_ns
+    except OSError:
+        stamp = None
+    key = (path, stamp, units)
+    if stamp is None or key not in _MESH_CACHE:
+        mesh = read_fea_mesh(path, units=units)   # raises InputError naming the file
+        _MESH_CACHE.clear()
+        _MESH_CACHE[key] = mesh
+    return _MESH_CACHE[key]
+
+
+def compare_moved_overlay(scene, frame: int) -> tuple[dict, dict | None]:
+    """Frame `frame` compared again under the FEA object's matrix as the user left it: the
+    cloud's colours and the frame's statistics follow, and the placement is keyed at the frame.
+    Returns (the new statistics, those before)."""
+    from ..core.errors import InputError
+    from ..core.fea.fea_overlay import compare_at_transform
+    from .take_cache import scene_take
+
+    obj, cloud = fea_object_at(scene, frame), distance_cloud(scene)
+    if obj is None or cloud is None:
+        raise InputError(f"frame {frame} has no FEA overlay", fix="press Overlay FEA first")
+    T = np.array(obj.matrix_world, dtype=float)
+    root = cloud.get("chutescope_take", "") or str(scene_take(scene).root)
+    units, mesh_path = obj.get("chutescope_fea_units", "m"), obj["chutescope_fea_mesh"]
+    try:
+        res = compare_at_transform(root, mesh_path, frame, T, units=units,
+                                   kind=obj.get("chutescope_fea_kind", "triplet"), mesh=cached_mesh(mesh_path, units))
+        before = frame_stats(scene, frame)
+        update_frame(cloud, frame, res["distances"], res["stats"])
+    except ValueError as exc:
+        raise InputError(f"{exc}: the cloud changed since the overlay was built",
+                         fix="press Overlay FEA again") from exc
+    key_transform_at(obj, frame, T)
+    return res["stats"], before

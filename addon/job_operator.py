@@ -35,6 +35,21 @@ def fail(operator, state, msg: str, prefix: str = "") -> set:
     return {"CANCELLED"}
 
 
+def run_step(operator, state, action: str, fn, *args, what: str | None = None, **kwargs) -> set:
+    """fn(*args, **kwargs), the operator's result set, with the operators' one error handling: a
+    core error reads as it is (it names the file, camera and frame), a missing part of the core
+    says it is not available, anything else comes with its type and the action; the step's
+    state says failed. Never a traceback pop-up: Blender keeps running."""
+    try:
+        return fn(*args, **kwargs)
+    except ChuteScopeError as exc:
+        return fail(operator, state, str(exc))
+    except ImportError as exc:
+        return fail(operator, state, f"{what or action} is not available: {exc}")
+    except Exception as exc:
+        return fail(operator, state, error_text(exc), f"{action} failed: ")
+
+
 def job_failed(operator, state, job, action: str, cancelled: str = "Cancelled") -> set | None:
     """The operator's result when the job did not succeed (cancelled, with the message
     `cancelled`; the core unavailable; or an error: `action` names the step in the message),
@@ -256,3 +271,49 @@ class ModalJobOperator:
                                      "they will be when the job ends")
             self.on_tick = lambda context: False
             return False
+
+
+class CoreJobOperator(ModalJobOperator):
+    """Mixin: an operator that runs one job of the catalogue (core.jobs) on the scene's take. The
+    subclass names the job (job_name) and its state (job_step), builds the job's config from
+    its panel (job_config(context, take)) and shows the result (show_result(context, take,
+    result) -> result set); before_start(context, take) may prepare a live display. Every error,
+    in execute and when the job ends, goes through run_step."""
+
+    job_name = ""
+    job_what = None          # what "is not available" names when the core lacks a part (default: the label)
+    job_cancelled = "Cancelled"
+
+    def job_config(self, context, take):
+        return {}
+
+    def before_start(self, context, take) -> None:
+        pass
+
+    def show_result(self, context, take, result) -> set:
+        raise NotImplementedError
+
+    def execute(self, context):
+        return run_step(self, self.job_state(context), self.bl_label, self._start, context, what=self.job_what)
+
+    def _start(self, context) -> set:
+        from ..core.jobs import run_job_at
+        from .jobs import Job
+
+        take = scene_take(context.scene)
+        config = self.job_config(context, take)
+        self._tracker = JobProgress()
+        self.before_start(context, take)
+        state = self.job_state(context)
+        state.status, state.message, state.progress = "running", "", ""
+        return self.start_job(context, Job(run_job_at, self.job_name, str(take.file), config,
+                                           on_progress=self._tracker))
+
+    def finish_job(self, context, job):
+        state = self.job_state(context)
+        state.progress = ""
+        failed = job_failed(self, state, job, self.bl_label, self.job_cancelled)
+        if failed is not None:
+            return failed
+        return run_step(self, state, self.bl_label, lambda: self.show_result(context, scene_take(context.scene),
+                                                                              job.result))

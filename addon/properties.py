@@ -84,6 +84,25 @@ class ChuteScopeReconstructionState(bpy.types.PropertyGroup):
         ("intensity", "Intensity", "Mean image brightness at the observations")])
 
 
+    def job_config(self, context):
+        """The panel and the preferences as the reconstruct job's config (core.jobs)."""
+        from ..core.errors import InputError
+        from ..core.reconstruction.reconstruct_job import ReconstructConfig
+        from .preferences import job_workers, settings, sift_options
+
+        frames = None
+        if self.use_frame_range:
+            if self.frame_last < self.frame_first:
+                raise InputError(f"frame range {self.frame_first}..{self.frame_last} is empty",
+                                 fix="set Last to First or later")
+            frames = list(range(self.frame_first, self.frame_last + 1))
+        prefs = settings(context)
+        config = ReconstructConfig(frames=frames, workers=job_workers(self.workers, prefs),
+                                   scheduler=prefs.scheduler or None)
+        config.options.sift = sift_options(prefs)
+        return config
+
+
 class ChuteScopeTrackingState(bpy.types.PropertyGroup):
     status: bpy.props.StringProperty(name="Status", default="not run")
     message: bpy.props.StringProperty(name="Message")
@@ -98,6 +117,26 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
                                            precision=2,
                                            description="A view whose reprojection error exceeds this, pixels, "
                                                        "is dropped while a majority of views remains")
+
+    def vent_config(self, scene, take) -> dict:
+        """The panel as the track-vent job's config (automatic settings left out); a clip track
+        named "vent" gives the start frame and the click hints (addon.clip_tracks.clip_hints)."""
+        from .clip_tracks import clip_hints
+
+        config = {"max_reproj_px": float(self.max_reproj_px)}
+        if self.vent_radius_px > 0:
+            config["vent_radius_px"] = float(self.vent_radius_px)
+        start = self.start_frame if self.start_frame >= 0 else None
+        config["hints"], start = clip_hints(scene, take, start)
+        if start is not None:
+            config["start"] = start
+        return config
+
+    def system_config(self) -> dict:
+        """The track-system job's config: the panel's gate is the vent's (1 px default); ground
+        cameras' pointing noise needs more."""
+        return {"middle": self.start_frame if self.start_frame >= 0 else None,
+                "max_reproj_px": max(float(self.max_reproj_px), 3.0)}
 
 
 def _skirt_display_updater(setting):
@@ -148,6 +187,31 @@ class ChuteScopeProductsState(bpy.types.PropertyGroup):
                                                description="Radius of the skirt contour tubes, metres "
                                                            "(0 = automatic: 0.25% of the median skirt diameter)")
 
+    def job_config(self) -> dict:
+        """The panel as the products job's config: the canopy products' options (automatic ones
+        left out). Raises InputError for a series row without a name or a file."""
+        from ..core.errors import InputError
+
+        config = {"velocity": bool(self.velocity), "report": bool(self.report)}
+        if self.use_pivot:
+            config["pivot"] = [float(v) for v in self.pivot]
+        if self.reference_profile.strip():
+            config["reference_profile"] = bpy.path.abspath(self.reference_profile.strip())
+        series = {}
+        for i, item in enumerate(self.series, start=1):
+            name, path = item.name.strip(), item.path.strip()
+            if not name and not path:
+                continue
+            if not name or not path:
+                raise InputError(f"series {i}: give both a name and a file (name {name!r}, file {path!r})",
+                                 fix="fill in the series row or remove it")
+            if name in series:
+                raise InputError(f"series name {name!r} is given twice", fix="name each series once")
+            series[name] = bpy.path.abspath(path)
+        if series:
+            config["series"] = series
+        return {"canopy": config}
+
 
 def _fea_opacity_update(self, context):
     from .fea_overlay import set_opacity
@@ -172,6 +236,15 @@ class ChuteScopeFEAState(bpy.types.PropertyGroup):
     opacity: bpy.props.FloatProperty(name="Opacity", default=0.35, min=0.0, max=1.0, subtype="FACTOR",
                                      update=_fea_opacity_update,
                                      description="Opacity of the FEA surface (0 clear, 1 opaque)")
+
+    def job_config(self, kind: str = "triplet") -> dict:
+        """The panel as the fea-overlay job's config."""
+        from ..core.errors import InputError
+
+        if not self.mesh_path.strip():
+            raise InputError("no FEA mesh chosen", fix="choose the FEA canopy file, a folder of steps or a .pvd")
+        return {"mesh": bpy.path.abspath(self.mesh_path.strip()), "units": self.units, "align": self.align,
+                "kind": kind}
 
 
 class ChuteScopeExportState(bpy.types.PropertyGroup):

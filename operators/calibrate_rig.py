@@ -1,18 +1,15 @@
-"""Calibrate Rig: fit the rig from the take's board footage and update the cameras in place."""
+"""Calibrate Rig: fit the rig from the take's board footage (core.jobs' calibrate) and update the
+cameras in place; Show Detections: the board footage with its detections behind each camera."""
 import bpy
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, job_failed, step_running
-from ..addon.compat import show_behind_the_scene
-from ..addon.jobs import Job
+from ..addon.job_operator import CoreJobOperator, run_step, step_running
 from ..addon.take_cache import scene_take
 from ..core.errors import ChuteScopeError
-from ..core.jobs import run_job_at
 
 
 def calibration_unavailable(context) -> str | None:
     """Why the operator cannot run now, or None."""
-    state = context.scene.chutescope
-    if not state.take_path:
+    if not context.scene.chutescope.take_path:
         return "Import a take first"
     try:
         take = scene_take(context.scene)
@@ -23,15 +20,15 @@ def calibration_unavailable(context) -> str | None:
     return None
 
 
-class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_calibrate_rig(CoreJobOperator, bpy.types.Operator):
     """Calibrate every camera and the camera poses from the take's target-board footage"""
 
     bl_idname = "chutescope.calibrate_rig"
     bl_label = "Calibrate Rig"
     bl_options = {"REGISTER"}
     job_label = "calibrating rig"
-
-    job_step = "chutescope_calibration"
+    job_step, job_name = "chutescope_calibration", "calibrate"
+    job_cancelled = "Cancelled; nothing was changed"
 
     @classmethod
     def poll(cls, context):
@@ -40,32 +37,21 @@ class CHUTESCOPE_OT_calibrate_rig(ModalJobOperator, bpy.types.Operator):
             cls.poll_message_set(reason)
         return reason is None
 
-    def execute(self, context):
-        take = scene_take(context.scene)
-        state = context.scene.chutescope_calibration
-        self._tracker = JobProgress()
+    def job_config(self, context, take):
         from ..addon.preferences import job_workers, settings
 
-        job = Job(run_job_at, "calibrate", str(take.file),
-                  {"model": state.model, "workers": job_workers(0, settings(context))}, on_progress=self._tracker)
-        state.status, state.message = "running", ""
-        return self.start_job(context, job)
+        return {"model": self.job_state(context).model, "workers": job_workers(0, settings(context))}
 
-    def finish_job(self, context, job):
+    def show_result(self, context, take, result):
         from ..addon.scene_builder import apply_camera, take_cameras
 
-        state = context.scene.chutescope_calibration
-        failed = job_failed(self, state, job, "Calibrate Rig", "Cancelled; nothing was changed")
-        if failed is not None:
-            return failed
-        result = job.result
-        report = result.report
+        state, report = self.job_state(context), result.report
         objects = take_cameras(context.scene)
         for cam in result.rig:
             if cam.name in objects:
                 apply_camera(objects[cam.name], cam)
         state.status, state.rms_px = "done", report["rms_px"]
-        state.report_path = str(scene_take(context.scene).paths.calibration / "report.json")
+        state.report_path = str(take.paths.calibration / "report.json")
         state.cameras.clear()
         worst = []
         for c in report["cameras"]:
@@ -90,46 +76,20 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        state = context.scene.chutescope_calibration
-        if state.status != "done":
+        if context.scene.chutescope_calibration.status != "done":
             cls.poll_message_set("Calibrate the rig first")
             return False
         return True
 
     def execute(self, context):
-        from ..addon.scene_builder import take_cameras
-        from ..core.calibration.calibration_overlay import write_overlays
+        from ..addon.calibration_view import toggle_detections
 
-        take = scene_take(context.scene)
-        showing = context.scene.chutescope_calibration.showing_detections
-        try:
-            first = {} if showing else write_overlays(take.paths.calibration, take.calibration_sources,
-                                                      take.calibration_board)
-        except (ChuteScopeError, OSError, ValueError) as exc:
-            self.report({"ERROR"}, f"Show Detections failed: {exc}")
-            return {"CANCELLED"}
-        for name, obj in take_cameras(context.scene).items():
-            backgrounds = obj.data.background_images
-            overlay = next((bg for bg in backgrounds if bg.clip and bg.clip.name.endswith(":detections")), None)
-            if not showing and name in first:
-                if overlay is None:
-                    overlay = backgrounds.new()
-                    overlay.source = "MOVIE_CLIP"
-                    overlay.clip = bpy.data.movieclips.load(str(first[name]))
-                    overlay.clip.name = f"{name}:detections"
-                    overlay.frame_method = "STRETCH"
-                    show_behind_the_scene(overlay)
-                overlay.clip.frame_start = 0
-                overlay.show_background_image = True
-                obj.data.show_background_images = True
-            for bg in backgrounds:  # the take's footage: hidden while the detections show
-                if not (bg.clip and bg.clip.name.endswith(":detections")):
-                    bg.show_background_image = showing
-            if showing and overlay is not None:
-                overlay.show_background_image = False
-        context.scene.chutescope_calibration.showing_detections = not showing
-        self.report({"INFO"}, "Showing calibration detections" if not showing else "Showing the take's footage")
-        return {"FINISHED"}
+        def toggle():
+            shown = toggle_detections(context.scene, scene_take(context.scene))
+            self.report({"INFO"}, "Showing calibration detections" if shown else "Showing the take's footage")
+            return {"FINISHED"}
+
+        return run_step(self, context.scene.chutescope_calibration, self.bl_label, toggle)
 
 
 CLASSES = (CHUTESCOPE_OT_calibrate_rig, CHUTESCOPE_OT_show_detections)

@@ -2,14 +2,12 @@
 one), and the take's analysis folder opened in the file manager."""
 import bpy
 
-from ..addon.job_operator import JobProgress, ModalJobOperator, TakeOperator, fail, job_failed
-from ..addon.jobs import Job
+from ..addon.job_operator import CoreJobOperator, TakeOperator
 from ..addon.take_cache import scene_take
-from ..core.errors import ChuteScopeError
-from ..core.jobs import run_job_at
+from ..core.errors import InputError
 
 
-class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Operator):
+class CHUTESCOPE_OT_export_clouds(TakeOperator, CoreJobOperator, bpy.types.Operator):
     """Write the reconstructed clouds (pairwise and triplet) as PLY files, one per frame set and kind"""
 
     bl_idname = "chutescope.export_clouds"
@@ -23,7 +21,7 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
                                                description="Only the frame set shown now (otherwise every "
                                                            "reconstructed frame set)")
 
-    job_step = "chutescope_export"
+    job_step, job_name = "chutescope_export", "export"
 
     def invoke(self, context, event):
         if not self.directory:
@@ -31,38 +29,26 @@ class CHUTESCOPE_OT_export_clouds(TakeOperator, ModalJobOperator, bpy.types.Oper
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
-    def execute(self, context):
+    def job_config(self, context, take):
         from ..addon.point_cloud import SCENE_FRAME_OFFSET
         from ..core.reconstruction.cloud_store import finished_frames
 
-        state = context.scene.chutescope_export
-        try:
-            take = scene_take(context.scene)
-        except ChuteScopeError as exc:
-            return fail(self, state, str(exc))
         src = take.paths.clouds
         frames = finished_frames(src) if src.is_dir() else []
+        k = context.scene.frame_current - SCENE_FRAME_OFFSET
         if self.current_frame_only:
-            k = context.scene.frame_current - SCENE_FRAME_OFFSET
             frames = [f for f in frames if f == k]
         if not frames:
-            which = f"frame set {context.scene.frame_current - SCENE_FRAME_OFFSET}" if self.current_frame_only \
-                else "any frame set"
-            return fail(self, state, f"no reconstructed clouds for {which} in {src}; run Reconstruct first")
+            which = f"frame set {k}" if self.current_frame_only else "any frame set"
+            raise InputError(f"no reconstructed clouds for {which}", path=src, fix="run Reconstruct first")
         out_dir = bpy.path.abspath(self.directory) if self.directory else str(take.paths.export / "ply")
-        self._tracker = JobProgress()
-        state.status, state.message, state.progress, state.folder = "running", "", "", out_dir
-        return self.start_job(context, Job(run_job_at, "export", str(take.file), {"out_dir": out_dir, "frames": frames},
-                                           on_progress=self._tracker))
+        self.job_state(context).folder = out_dir
+        return {"out_dir": out_dir, "frames": frames}
 
-    def finish_job(self, context, job):
-        state = context.scene.chutescope_export
-        state.progress = ""
-        outcome = job_failed(self, state, job, "Export Clouds")
-        if outcome is not None:
-            return outcome
+    def show_result(self, context, take, result):
+        state = self.job_state(context)
         state.status = "done"
-        state.message = f"{len(job.result['files'])} PLY files written to {state.folder}"
+        state.message = f"{len(result['files'])} PLY files written to {state.folder}"
         self.report({"INFO"}, state.message)
         return {"FINISHED"}
 

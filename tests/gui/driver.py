@@ -163,7 +163,7 @@ def clouds_in_scene():
 
 
 def live_stats():
-    from chutescope.operators.reconstruct import LiveClouds
+    from chutescope.addon.live_clouds import LiveClouds
     live = LiveClouds.last
     return {"updates": live.updates, "max_update_ms": live.max_update_ms} if live else None
 
