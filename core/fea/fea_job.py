@@ -78,7 +78,9 @@ POOL_ABOVE_AXIAL_SIGMA_M = 0.03
 ALIGN_KINDS = ("triplet", "pairwise", "both")
 
 
-def _root(take) -> Path:
+def take_root(take) -> Path:
+    """The FEA stage reads only TAKE/analysis (clouds, vent track): a Take, or the folder of one
+    without take.toml (clouds made elsewhere) both serve."""
     from ..footage.take import Take
     return Path(take.root) if isinstance(take, Take) else Path(take)
 
@@ -266,7 +268,7 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
             hold="auto", axial: str = "fit", twist: str = "auto", align_kind: str | None = None,
             fit_scale: bool = False) -> dict:
     t_start = time.time()
-    root = _root(take)
+    root = take_root(take)
     paths = TakePaths.of(root)
     clouds_dir = paths.clouds
     if align not in ("none", "axis", "icp"):

@@ -48,7 +48,7 @@ import numpy as np
 from ..reconstruction.cloud_store import KINDS, finished_frames, frame_file, read_frame_clouds
 from ..errors import InputError
 from .fea_compare import STAT_COLUMNS, SurfaceQuery, distance_stats
-from .fea_job import histogram_png, csv_number   # one histogram and one number format for the fea files
+from .fea_job import csv_number, histogram_png, take_root   # one histogram, number format and take root
 from ..footage.take_paths import TakePaths
 
 FEA_DIR = "fea"
@@ -59,17 +59,12 @@ RANGE_PERCENTILE = 95.0
 MIN_RANGE_M = 1e-3
 
 
-def _root(take) -> Path:
-    from ..footage.take import Take
-    return Path(take.root) if isinstance(take, Take) else Path(take)
-
-
 def fea_dir(take) -> Path:
-    return TakePaths.of(_root(take)).fea
+    return TakePaths.of(take_root(take)).fea
 
 
 def _fix_run(take) -> str:
-    return f"press Overlay FEA (or run `bin/chutescope fea {_root(take)} --mesh FILE`)"
+    return f"press Overlay FEA (or run `bin/chutescope fea {take_root(take)} --mesh FILE`)"
 
 
 # ---------------------------------------------------------------------------- files of a run
@@ -143,7 +138,7 @@ def frame_points(take, frame: int, kind: str = "triplet") -> np.ndarray:
     """The finite world points of frame set `frame`'s `kind` cloud, in file order."""
     if kind not in KINDS:
         raise InputError(f"unknown cloud kind {kind!r}", fix=f"choose one of {', '.join(KINDS)}")
-    clouds_dir = TakePaths.of(_root(take)).clouds
+    clouds_dir = TakePaths.of(take_root(take)).clouds
     path = frame_file(clouds_dir, int(frame))
     if not path.is_file():
         raise InputError(f"frame set {int(frame)} has no point cloud", path=path, frame=int(frame),
@@ -274,11 +269,11 @@ def prepare_overlay(take, mesh_path, *, units: str = "m", align: str = "icp", ki
     if is_series(path):
         meshes = list(iter_fea_series(path, units=units))       # refuses mixed units across steps
         steps = [(key, m.source) for key, m in meshes]
-        clouds_dir = TakePaths.of(_root(take)).clouds
+        clouds_dir = TakePaths.of(take_root(take)).clouds
         done = finished_frames(clouds_dir) if clouds_dir.is_dir() else []
         if not done:
             raise InputError("the take has no point clouds", path=clouds_dir,
-                             fix=f"run `bin/chutescope reconstruct {_root(take)}` first")
+                             fix=f"run `bin/chutescope reconstruct {take_root(take)}` first")
         schedule = series_schedule(len(steps), done)
         runs, failed = {}, {}
         for j, (_key, step_path) in enumerate(steps):

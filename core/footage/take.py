@@ -245,6 +245,13 @@ class Take:
         _ = self.time_base
 
 
+def require_take(take, caller: str) -> Take:
+    """The jobs take a loaded Take (load_take(path) reads and checks one)."""
+    if not isinstance(take, Take):
+        raise TypeError(f"{caller} takes a Take (core.footage.take.load_take(path)), not {type(take).__name__}")
+    return take
+
+
 def check_names_match(rig: Rig, names: list[str], calibration: Path) -> None:
     missing = [n for n in names if n not in rig.names]
     if missing:

@@ -52,7 +52,7 @@ from ..geometry.camera import Rig
 from ..reconstruction.cloud_store import FrameClouds, finished_frames, frame_file, read_frame_clouds
 from ..errors import ChuteScopeError, InputError
 from ..csv_table import write_csv as _write_csv
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, require_take, write_atomic
 
 AREA_COLUMNS = ["frame", "time_s", "area_m2", "area_hull_m2", "sigma_m2", "area_tight_m2", "sigma_mc_m2",
                 "n_points", "n_boundary", "area_normalized", "area_smooth_m2", "status", "area_silhouette_m2"]
@@ -518,9 +518,9 @@ def _stats(values) -> dict:
             "max": float(v.max())}
 
 
-def run_products(take: Take | str | Path, config: ProductsConfig | None = None, progress=None) -> dict:
+def run_products(take: Take, config: ProductsConfig | None = None, progress=None) -> dict:
     """Compute every product of the take and write the files of the module docstring."""
-    take = take if isinstance(take, Take) else load_take(take)
+    require_take(take, "run_products")
     config = config or ProductsConfig()
     if config.velocity_points not in ("skirt", "all"):
         raise InputError(f"velocity points {config.velocity_points!r}: give skirt or all")

@@ -40,7 +40,7 @@ from ..errors import InputError
 from ..options import check_option_keys
 from .swing import dominant_frequency
 from .system_motion import angle_of_attack_deg, angle_rms_deg, groundspeed, image_swing_deg, mean_wind, principal_swing, read_wind_profile, system_geometry, wind_at
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, require_take, write_atomic
 from ..tracking.track_files import read_track_2d_csv, read_track_csv
 
 SYSTEM_COLUMNS = ["frame", "time_s", "distance_m", "plumb_deg", "plumb_azimuth_deg", "hodograph_e_m",
@@ -121,8 +121,8 @@ def _swing_rows(tracks: Path, frames: np.ndarray, times: np.ndarray) -> tuple[li
     return names, out
 
 
-def run_system_products(take: Take | str | Path, config: SystemProductsConfig | None = None) -> dict:
-    take = take if isinstance(take, Take) else load_take(take)
+def run_system_products(take: Take, config: SystemProductsConfig | None = None) -> dict:
+    require_take(take, "run_system_products")
     config = config or SystemProductsConfig()
     started = time.time()
     tracks = take.paths.tracks

@@ -43,7 +43,7 @@ from ..errors import InputError
 from ..options import check_option_keys
 from .pose_triplets import frame_triplets
 from .frame_reconstruction import ReconstructOptions, reconstruct_frame_set
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, load_take, require_take, write_atomic
 
 POSE_REPORT = "report.json"            # under take.paths.pose, beside take.paths.pose_rig
 # black-hat contrast of the suspension lines painted over for pose correction (8-bit scale): on the
@@ -328,7 +328,7 @@ def run_reconstruction(take, *, frames=None, workers=None, scheduler=None, confi
     for all). Returns a summary; per-frame results are in take.paths.clouds."""
     from ..runtime.frame_runner import run_frames
 
-    take = take if isinstance(take, Take) else load_take(take)
+    require_take(take, "run_reconstruction")
     config = config or ReconstructConfig()
     for cache in (_take, _rig, _mask):   # inline runs (workers=1) must see files as they are now
         cache.cache_clear()

@@ -37,7 +37,7 @@ import numpy as np
 from .canopy_colour import OK, CanopyMeasurement, flag_inconsistent, measure_frame, undistortion_maps, wrap_deg
 from ..errors import ChuteScopeError, InputError
 from ..options import check_option_keys
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, require_take, write_atomic
 
 COLUMNS = ["frame", "time_s", "u_px", "v_px", "dx_m", "dy_m", "twist_deg", "status"]
 TRACK_FILE = "canopy_relative.csv"
@@ -69,7 +69,7 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
                         progress=None) -> dict:
     """Measure every frame set of the take's upward camera and write the track and summary;
     returns the summary. progress(done, total, frame=frame_set, failed=...) after each frame set."""
-    take = take if isinstance(take, Take) else load_take(take)
+    require_take(take, "run_canopy_relative")
     t_start = time.time()
     name, D = _camera_and_distance(take, camera, trailing_distance_m)
     cam = take.rig[name]

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..options import check_option_keys
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, require_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
 from .track_triangulation import OK, frame_status_text
 from .trajectory import robust_local_fit
@@ -138,9 +138,9 @@ def _flag_outliers(times: np.ndarray, track, body: str) -> tuple[np.ndarray, lis
     return uv, status
 
 
-def run_system_tracking(take: Take | str | Path, config: SystemTrackConfig | None = None, progress=None) -> dict:
+def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, progress=None) -> dict:
     """Track canopy and payload in every camera, triangulate them, write the files."""
-    take = take if isinstance(take, Take) else load_take(take)
+    require_take(take, "run_system_tracking")
     config = config or SystemTrackConfig()
     scoring = tos.ScoringConfig.from_dict(config.scoring)
     started = time.time()

@@ -32,7 +32,7 @@ import numpy as np
 from ..geometry.camera import Rig
 from ..errors import InputError
 from ..options import check_option_keys
-from ..footage.take import Take, load_take, write_atomic
+from ..footage.take import Take, require_take, write_atomic
 from .track_files import Track2D, Track3D, write_track_2d_csv, write_track_csv
 from .track_triangulation import OK, frame_status_text, triangulate_track
 from .trajectory import distance_smoothed, tilt_deg
@@ -183,7 +183,7 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         raise InputError(f"cannot track {target!r}", fix=f"choose --target from: {', '.join(TARGETS)}")
     from ..reconstruction.reconstruct_job import use_flat_field
 
-    take = take if isinstance(take, Take) else load_take(take)
+    require_take(take, "run_tracking")
     config = config if isinstance(config, TrackConfig) else TrackConfig.from_dict(config)
     t_start = time.time()
     tb = take.time_base

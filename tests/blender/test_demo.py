@@ -1,5 +1,6 @@
-"""The main job end to end at CI size: synthetic take -> checked time base -> .blend whose
-cameras show the synthetic footage, in sync across the dropped frames."""
+"""The main job end to end at CI size: synthetic take -> checked time base -> every step of the
+pipeline -> .blend whose cameras show the synthetic footage, in sync across the dropped frames,
+with the clouds, the vent empty and the product keys."""
 import csv
 import os
 
@@ -70,4 +71,15 @@ def test_demo_builds_a_scene_showing_the_synthetic_footage(tmp_path, capsys):
             total += 1
     print(f"vent through Blender cameras lands on the vent hole in {hits}/{total} frames")
     assert total == tb.frame_index.size - 6 and hits >= 0.75 * total
+    # the demo ran every step of the uplook pipeline and the scene holds its results
+    from chutescope.addon.point_cloud import scene_clouds
+    from chutescope.addon.product_keys import products_object
+    from chutescope.addon.track_empties import scene_track_objects
+
+    assert "uplook take: reconstruct -> track-vent -> canopy-products -> report" in out
+    assert (take.root / "analysis" / "report.html").is_file() and f"report: {take.root}" in out
+    assert len(scene_clouds(scene)) == 2
+    assert {o["chutescope_track"] for o in scene_track_objects(scene)} == {"vent"}
+    keyed = products_object(scene)
+    assert keyed is not None and "tilt_deg" in keyed.keys()
     bpy.ops.wm.read_homefile(use_empty=True)

@@ -640,8 +640,8 @@ def analysed_uplook(tmp_path_factory):
     root = make_uplook_take(tmp_path_factory.mktemp("uplook") / "take", width=320, height=200, n_frames=5,
                             drops_per_camera=0).parent
     shutil.copy(root / "truth" / "cameras_true.toml", root / "calibration.toml")
-    run_reconstruction(root, workers=1, config=ReconstructConfig(pose_correction=False))
-    run_tracking(root, config=TrackConfig(pose="off"))
+    run_reconstruction(load_take(root), workers=1, config=ReconstructConfig(pose_correction=False))
+    run_tracking(load_take(root), config=TrackConfig(pose="off"))
     return load_take(root)
 
 

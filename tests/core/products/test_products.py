@@ -15,6 +15,7 @@ import pytest
 from chutescope.core.errors import InputError
 from chutescope.core.products.products_job import AREA_COLUMNS, ProductsConfig, run_products
 from chutescope.core.synth.uplook import make_uplook_take
+from chutescope.core.footage.take import load_take
 
 
 def _confluence(root):
@@ -38,8 +39,8 @@ def analysed_take(tmp_path_factory):
     root = make_uplook_take(tmp_path_factory.mktemp("products") / "take", width=1280, height=800,
                             n_frames=10, drops_per_camera=1).parent
     shutil.copy(root / "truth" / "cameras_true.toml", root / "calibration.toml")
-    run_reconstruction(root, workers=1, config=ReconstructConfig(pose_correction=False))
-    run_tracking(root, config=TrackConfig(pose="off"))
+    run_reconstruction(load_take(root), workers=1, config=ReconstructConfig(pose_correction=False))
+    run_tracking(load_take(root), config=TrackConfig(pose="off"))
     return root
 
 
@@ -47,7 +48,7 @@ def analysed_take(tmp_path_factory):
 def products(analysed_take, tmp_path_factory):
     series = tmp_path_factory.mktemp("series") / "load.csv"
     series.write_text("time_s,load_kN\n" + "".join(f"{t:.4f},{100 + 50 * t:.3f}\n" for t in np.arange(0, 0.05, 0.002)))
-    summary = run_products(analysed_take, ProductsConfig(pivot=_confluence(analysed_take), series={"load": str(series)}))
+    summary = run_products(load_take(analysed_take), ProductsConfig(pivot=_confluence(analysed_take), series={"load": str(series)}))
     return analysed_take, summary
 
 
@@ -102,7 +103,7 @@ def test_bad_series_file_is_named_before_any_work(analysed_take, tmp_path):
     bad = tmp_path / "load.csv"
     bad.write_text("time_s,value\n0.0,1\nx,2\n")
     with pytest.raises(InputError) as e:
-        run_products(analysed_take, ProductsConfig(series={"load": str(bad)}, velocity=False, report=False))
+        run_products(load_take(analysed_take), ProductsConfig(series={"load": str(bad)}, velocity=False, report=False))
     assert "line 3" in str(e.value) and "load.csv" in str(e.value)
 
 
@@ -111,7 +112,7 @@ def test_take_without_clouds_says_what_to_run(tmp_path):
     src = make_uplook_take(tmp_path / "src", width=160, height=100, n_frames=3, drops_per_camera=0).parent
     shutil.copytree(src, root)
     with pytest.raises(InputError) as e:
-        run_products(root)
+        run_products(load_take(root))
     assert "reconstruct" in str(e.value)
 
 
@@ -122,7 +123,7 @@ def test_cpd_over_a_span_of_frame_sets_measures_the_mean_velocity(products, tmp_
     root, summary = products
     copy = tmp_path / "take"
     shutil.copytree(root, copy)
-    spanned = run_products(copy, ProductsConfig(pivot=_confluence(copy), cpd_span=5, report=False))
+    spanned = run_products(load_take(copy), ProductsConfig(pivot=_confluence(copy), cpd_span=5, report=False))
     rows = _rows(copy / "analysis" / "products" / "velocity_cpd.csv")
     assert rows and all(int(r["frame"]) + 5 < 10 for r in rows)
     d = np.load(copy / "analysis" / "products" / "velocity" / f"cpd_{int(rows[0]['frame']):06d}.npz")
@@ -134,7 +135,7 @@ def test_cpd_over_a_span_of_frame_sets_measures_the_mean_velocity(products, tmp_
     # KLT is not spanned: the same consecutive pairs in both runs
     assert spanned["truth"]["velocity"]["klt"]["pairs"] == summary["truth"]["velocity"]["klt"]["pairs"]
     # a later run without velocities keeps the files' span known (Blender keys the pairs by it)
-    again = run_products(copy, ProductsConfig(pivot=_confluence(copy), velocity=False, silhouette=False, report=False))
+    again = run_products(load_take(copy), ProductsConfig(pivot=_confluence(copy), velocity=False, silhouette=False, report=False))
     assert again["products"]["velocity_cpd"]["span"] == 5
     assert again["products"]["area"]["silhouette"] == {"computed": False, "window_s": 0.1, "frames_ok": 0,
                                                        "cloud_over_silhouette_median": {}, "failed": {}}
@@ -142,8 +143,8 @@ def test_cpd_over_a_span_of_frame_sets_measures_the_mean_velocity(products, tmp_
 
 def test_cpd_span_and_silhouette_window_are_checked_before_any_work(analysed_take):
     with pytest.raises(InputError) as e:
-        run_products(analysed_take, ProductsConfig(cpd_span=0, velocity=True, report=False))
+        run_products(load_take(analysed_take), ProductsConfig(cpd_span=0, velocity=True, report=False))
     assert "CPD span" in str(e.value)
     with pytest.raises(InputError) as e:
-        run_products(analysed_take, ProductsConfig(silhouette_window_s=float("nan"), report=False))
+        run_products(load_take(analysed_take), ProductsConfig(silhouette_window_s=float("nan"), report=False))
     assert "silhouette window" in str(e.value)

@@ -383,7 +383,7 @@ def test_pose_correction_is_computed_again_when_what_it_depends_on_changes(small
 
     take_dir = tmp_path / "take"
     shutil.copytree(small_take, take_dir, symlinks=True)
-    run = lambda **kw: run_reconstruction(take_dir, frames="0:3", workers=1,
+    run = lambda **kw: run_reconstruction(load_take(take_dir), frames="0:3", workers=1,
                                           config=ReconstructConfig(**kw))["pose_correction"]
     assert run(pose_frames=3)["status"] == "computed"
     assert run(pose_frames=3)["status"] == "reused"
@@ -581,11 +581,11 @@ def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
     take_dir = tmp_path / "take"
     shutil.copytree(small_take, take_dir, symlinks=True)
     config = ReconstructConfig(pose_frames=6)
-    first = run_reconstruction(take_dir, frames="0:4", workers=1, config=config)
+    first = run_reconstruction(load_take(take_dir), frames="0:4", workers=1, config=config)
     assert first["frames_done"] + len(first["frames_failed"]) == 4
     assert first["pose_correction"]["status"] == "computed"
     done_before = finished_frames(take_dir / "analysis" / "clouds")
-    second = run_reconstruction(take_dir, workers=2, config=config)
+    second = run_reconstruction(load_take(take_dir), workers=2, config=config)
     assert second["pose_correction"]["status"] == "reused"
     assert second["frames_skipped"] == len(done_before)
     # the same frames computed in one go give identical files
@@ -593,7 +593,7 @@ def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
     shutil.copytree(small_take, fresh, symlinks=True)
     (fresh / "analysis").mkdir(exist_ok=True)
     shutil.copytree(take_dir / "analysis" / "pose_correction", fresh / "analysis" / "pose_correction")
-    run_reconstruction(fresh, workers=1, config=config)
+    run_reconstruction(load_take(fresh), workers=1, config=config)
     for k in finished_frames(take_dir / "analysis" / "clouds"):
         a, b = _arrays(take_dir, k), _arrays(fresh, k)
         assert all(np.array_equal(a[key], b[key]) for key in a), k
@@ -606,7 +606,7 @@ def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
     victim = sorted((take_dir / "footage" / "cam2").iterdir())[index]
     victim.unlink()
     victim.write_bytes(b"not a png")
-    third = run_reconstruction(take_dir, frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
+    third = run_reconstruction(load_take(take_dir), frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
     meta = read_frame_clouds(frame_file(take_dir / "analysis" / "clouds", k)).meta
     assert third["frames_done"] == 1 and "cam2" in meta["cameras_not_used"]
     assert "unreadable" in meta["cameras_not_used"]["cam2"]
@@ -617,7 +617,7 @@ def test_reconstruct_job_resumes_skips_and_records_gaps(small_take, tmp_path):
         f = sorted((take_dir / "footage" / name).iterdir())[idx]
         f.unlink()
         f.write_bytes(b"")
-    fourth = run_reconstruction(take_dir, frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
+    fourth = run_reconstruction(load_take(take_dir), frames=f"{k}:{k + 1}", workers=1, config=ReconstructConfig(redo=True))
     assert [f[0] for f in fourth["frames_failed"]] == [k]
     failed = json.loads((take_dir / "analysis" / "clouds" / f"frame_{k:06d}.failed.json").read_text())
     assert "two or more are needed" in failed["reason"]
@@ -693,7 +693,7 @@ def test_pose_correction_from_finest_octave_keypoints_fits_the_weak_combination(
     root = make_uplook_take(tmp_path / "take", width=1280, height=800, n_frames=24, drops_per_camera=0,
                             suspension_lines=False).parent
     config = ReconstructConfig(pose_frames=24, pose_suppress_lines=False)
-    result = run_reconstruction(root, frames="0:24", workers=2, config=config)
+    result = run_reconstruction(load_take(root), frames="0:24", workers=2, config=config)
     report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["finest_octave"]
     drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
@@ -722,7 +722,7 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     compute_flat_fields(load_take(root))
     held_config = ReconstructConfig(fit_weak=False, pose_finest_octave=False, pose_suppress_lines=False,
                                     pose_coarse_to_fine=False)
-    result = run_reconstruction(root, workers=2, config=held_config)
+    result = run_reconstruction(load_take(root), workers=2, config=held_config)
     report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["status"] == "computed" and report["flat_field"]
     drift = tomllib.loads((root / "truth" / "truth.toml").read_text())["drift"]
@@ -744,7 +744,7 @@ def test_pose_correction_on_the_rendered_take(tmp_path):
     # lines, the weak combination comes out unbiased within its 1-sigma (0.017 deg here: the
     # per-axis error is 0.019 deg on this take, 0.021 deg matched with the wide gate at once);
     # fitted from every keypoint it was 9 sigma off (the free estimate printed above)
-    result = run_reconstruction(root, workers=2, config=ReconstructConfig())
+    result = run_reconstruction(load_take(root), workers=2, config=ReconstructConfig())
     report = json.loads((load_take(root).paths.pose / "report.json").read_text())
     assert result["pose_correction"]["computed_again_because"] == ["coarse_to_fine", "finest_octave", "fit_weak",
                                                                    "options_sha", "suppress_lines"]

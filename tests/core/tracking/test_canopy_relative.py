@@ -33,7 +33,7 @@ def take(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def summary(take):
-    return run_canopy_relative(take)
+    return run_canopy_relative(load_take(take))
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +189,7 @@ def test_take_without_red_gives_statuses_not_a_crash(small, tmp_path):
     for f in sorted((root / "footage" / "up").glob("*.png")):
         cv2.imwrite(str(f), _paint_out(cv2.imread(str(f)), "red"))
     calls = []
-    s = run_canopy_relative(root, progress=lambda *a, **k: calls.append(a + (k,)))
+    s = run_canopy_relative(load_take(root), progress=lambda *a, **k: calls.append(a + (k,)))
     assert s["counts"] == {cc.NO_RED: SMALL["n_frames"]}
     got = rows(root / "analysis" / "tracks" / "canopy_relative.csv")
     assert all(r["status"] == cc.NO_RED and r["twist_deg"] == "" and r["u_px"] == "" for r in got)
@@ -209,14 +209,14 @@ def test_take_without_payload_camera_or_distance(small, tmp_path):
     root.mkdir()
     (root / "take.toml").write_text(tomli_w.dumps(doc))
     with pytest.raises(InputError, match="payload camera"):
-        run_canopy_relative(root)
+        run_canopy_relative(load_take(root))
     with pytest.raises(InputError, match="trailing distance"):
-        run_canopy_relative(root, camera="up")
+        run_canopy_relative(load_take(root), camera="up")
     with pytest.raises(InputError, match="no camera 'down'"):
-        run_canopy_relative(root, camera="down", trailing_distance_m=7.0)
+        run_canopy_relative(load_take(root), camera="down", trailing_distance_m=7.0)
     with pytest.raises(InputError, match="positive"):
-        run_canopy_relative(root, camera="up", trailing_distance_m=-1.0)
-    s = run_canopy_relative(root, camera="up", trailing_distance_m=7.0)
+        run_canopy_relative(load_take(root), camera="up", trailing_distance_m=-1.0)
+    s = run_canopy_relative(load_take(root), camera="up", trailing_distance_m=7.0)
     assert s["frame_sets"] == SMALL["n_frames"] and "truth" not in s
     assert s["counts"].get(cc.OK, 0) >= SMALL["n_frames"] // 2
 

@@ -23,6 +23,7 @@ from chutescope.core.tracking.track_files import TRACK_2D_COLUMNS, TRACK_COLUMNS
 from chutescope.core.tracking.track_job import TrackConfig, run_tracking
 from chutescope.core.tracking.track_triangulation import triangulate_track
 from chutescope.core.tracking.trajectory import distance_smoothed
+from chutescope.core.footage.take import load_take
 
 
 def _disk_image(centre, radius, size=(120, 160), lines=(), seed=0, ss=8):
@@ -135,7 +136,7 @@ def _true_rig(take):
 
 
 def test_unoccluded_vent_meets_the_2d_target_and_the_geometry_bound(clear_take):
-    s = run_tracking(clear_take, config=TrackConfig(rig=_true_rig(clear_take)))
+    s = run_tracking(load_take(clear_take), config=TrackConfig(rig=_true_rig(clear_take)))
     assert s["frames_ok"] == s["frame_sets"]
     a = vent_track_accuracy(clear_take)
     for name, e in a["views_2d"].items():
@@ -147,7 +148,7 @@ def test_unoccluded_vent_meets_the_2d_target_and_the_geometry_bound(clear_take):
 
 
 def test_lines_crossing_the_hole_rejections_and_smoothing(lined_take):
-    s = run_tracking(lined_take, config=TrackConfig(rig=_true_rig(lined_take)))
+    s = run_tracking(load_take(lined_take), config=TrackConfig(rig=_true_rig(lined_take)))
     a = vent_track_accuracy(lined_take)
     assert a["rejected_fraction"] < 0.15
     assert a["points_3d"]["smooth"]["depth_rms_m"] < a["points_3d"]["raw"]["depth_rms_m"]
@@ -169,7 +170,7 @@ def test_lines_crossing_the_hole_rejections_and_smoothing(lined_take):
 
 
 def test_start_in_the_middle_tracks_both_ways(lined_take):
-    s = run_tracking(lined_take, start=20, config=TrackConfig(rig=_true_rig(lined_take)))
+    s = run_tracking(load_take(lined_take), start=20, config=TrackConfig(rig=_true_rig(lined_take)))
     assert s["start_frame"] == 20
     tr = read_track_csv(lined_take / "analysis" / "tracks" / "vent.csv")
     assert tr.ok[:20].sum() >= 15 and tr.ok[20:].sum() >= 15
@@ -198,7 +199,7 @@ def test_vent_lost_for_many_frames_and_seen_by_one_camera(broken_take):
         _blank(broken_take, cam, range(8, 22))
     for cam in ("cam2", "cam3"):
         _blank(broken_take, cam, range(26, 32))
-    run_tracking(broken_take, start=0, config=TrackConfig(rig=_true_rig(broken_take)))
+    run_tracking(load_take(broken_take), start=0, config=TrackConfig(rig=_true_rig(broken_take)))
     tr = read_track_csv(broken_take / "analysis" / "tracks" / "vent.csv")
     lost = [k for k in range(len(tr.frame)) if tr.status[k] != "ok"]
     assert len(lost) >= 12 and all(np.isnan(tr.xyz[k]).all() for k in lost)   # nothing invented
@@ -211,7 +212,7 @@ def test_vent_lost_for_many_frames_and_seen_by_one_camera(broken_take):
 def test_wrong_template_size_gives_statuses_not_positions(lined_take, tmp_path):
     dst = tmp_path / "take"
     shutil.copytree(lined_take, dst, ignore=shutil.ignore_patterns("analysis"))
-    s = run_tracking(dst, config=TrackConfig(rig=_true_rig(dst), vent_radius_px=40.0))   # ~4x the vent
+    s = run_tracking(load_take(dst), config=TrackConfig(rig=_true_rig(dst), vent_radius_px=40.0))   # ~4x the vent
     tr = read_track_csv(dst / "analysis" / "tracks" / "vent.csv")
     assert np.all(np.isnan(tr.xyz[~tr.ok]))                      # nothing invented
     assert tr.ok.sum() < 0.5 * len(tr.frame)
@@ -242,13 +243,13 @@ def test_command_line(lined_take, capsys):
 
 def test_hint_and_size_from_the_lenses(lined_take):
     # the vent's 1.32 m inflated diameter at ~50 m, through each camera's focal length
-    s = run_tracking(lined_take, config=TrackConfig(rig=_true_rig(lined_take), vent_diameter_m=1.32, range_m=50.0))
+    s = run_tracking(load_take(lined_take), config=TrackConfig(rig=_true_rig(lined_take), vent_diameter_m=1.32, range_m=50.0))
     assert s["frames_ok"] >= 34
     with pytest.raises(InputError):
-        run_tracking(lined_take, config=TrackConfig(vent_diameter_m=1.3))
+        run_tracking(load_take(lined_take), config=TrackConfig(vent_diameter_m=1.3))
     # "one click": a position a few pixels off the vent in one camera at the start frame
     first = read_track_2d_csv(lined_take / "analysis" / "tracks" / "vent_2d.csv")["cam1"]
     k = int(np.flatnonzero([st == "ok" for st in first.status])[0])
     click = (first.uv[k] + [4.0, -3.0]).tolist()
-    s = run_tracking(lined_take, start=k, config=TrackConfig(rig=_true_rig(lined_take), hints={"cam1": click}))
+    s = run_tracking(load_take(lined_take), start=k, config=TrackConfig(rig=_true_rig(lined_take), hints={"cam1": click}))
     assert s["start_frame"] == k and s["frames_ok"] >= 34
