@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-from ..geometry.camera import Rig
+from ..geometry.camera import PointedRig, Rig
 from ..errors import ChuteScopeError, InputError
 from .frames import FrameSource, open_source
 from .take_paths import TakePaths
@@ -174,7 +174,7 @@ class Take:
 
         return {c.name: read_gimbal_csv(c.gimbal, c.name) for c in self.cameras if c.gimbal}
 
-    def pointed_cameras(self, k: int) -> dict:
+    def pointed_cameras(self, k: int) -> PointedRig:
         """Frame set k's cameras: the calibrated camera turned to its gimbal's recorded pointing
         (the calibrated one where it has no gimbal), None where the camera has no frame in the
         set or its gimbal file no row for that frame."""

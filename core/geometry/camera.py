@@ -304,3 +304,9 @@ class Rig:
                 angle = 90.0
             rows.append({"name": cam.name, "distance_m": float(np.linalg.norm(b)), "angle_deg": angle})
         return rows
+
+
+# The rig at one frame set where cameras move (ground cameras on gimbals): each camera's pose at
+# that set, None where the camera has no frame or no pointing. A sequence of them, one per frame
+# set, is a moving rig.
+PointedRig = dict[str, "Camera | None"]

@@ -144,7 +144,7 @@ def threshold(stretched: np.ndarray, level: float = THRESHOLD) -> np.ndarray:
 
 
 @dataclass
-class Body:
+class ColourBody:
     """The isolated body of one colour: its thresholded component (mask), how many openings
     isolated it, and the sizeable thresholded pieces near it, itself included."""
     mask: np.ndarray
@@ -156,7 +156,7 @@ class Body:
         return int(self.mask.sum())
 
 
-def isolate_body(binary: np.ndarray) -> Body | None:
+def isolate_body(binary: np.ndarray) -> ColourBody | None:
     """Erode/dilate until a single isolated body remains (the paper's step); None when the
     threshold found nothing."""
     import cv2
@@ -192,10 +192,10 @@ def isolate_body(binary: np.ndarray) -> Body | None:
         xi, yi, wi, hi = stats[i, :4]
         if xi <= x + w + reach and xi + wi >= x - reach and yi <= y + h + reach and yi + hi >= y - reach:
             pieces += 1
-    return Body(mask, openings, pieces)
+    return ColourBody(mask, openings, pieces)
 
 
-def coverage_weights(gray: np.ndarray, body: Body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def coverage_weights(gray: np.ndarray, body: ColourBody) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, weights) of the body's pixels and their 2-pixel surround: the fraction of
     each pixel the panel covers, from the grayscale between the surround's level (median of
     a ring 4-5 px out) and the panel's own (median of its interior), full from SOFT_FULL of

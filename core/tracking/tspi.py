@@ -14,19 +14,20 @@ with one pooled sigma per frame set).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
-from ..geometry.camera import Camera, Rig
+from ..geometry.camera import Camera, PointedRig, Rig
 from ..reconstruction.cloud_accuracy import point_covariances
 from .track_triangulation import OK, TrackTriangulation, triangulate_track
 
 NO_POINTING = "no gimbal angles"
 
 
-def triangulate_bearings(cameras: list[dict], names: list[str], uv: np.ndarray, *, max_reproj_px: float = 3.0,
+def triangulate_bearings(cameras: Sequence[PointedRig], names: list[str], uv: np.ndarray, *, max_reproj_px: float = 3.0,
                          view_status: np.ndarray | None = None) -> TrackTriangulation:
-    """cameras[k]: name -> the pointed Camera of frame set k (None where it has none); uv (n, V, 2)
+    """cameras[k]: frame set k's PointedRig (take.pointed_cameras(k)); uv (n, V, 2)
     pixels as measured, NaN where no observation; view_status (n, V) reasons given upstream."""
     uv = np.asarray(uv, float)
     n, V = uv.shape[:2]
@@ -62,7 +63,7 @@ def _nowhere(name: str) -> Camera:
     return Camera(name, 2, 2, K=np.eye(3))
 
 
-def position_sigma_m(cameras: list[dict], names: list[str], tri: TrackTriangulation, *, sigma_px: float,
+def position_sigma_m(cameras: Sequence[PointedRig], names: list[str], tri: TrackTriangulation, *, sigma_px: float,
                      sigma_pointing_rad: float = 0.0) -> np.ndarray:
     """(n, 3) standard deviation (east, north, up) each triangulated position should have from
     its views' geometry, pixel noise sigma_px and pointing noise sigma_pointing_rad; NaN where

@@ -129,7 +129,8 @@ _SPOT = ("filter_passes", "filter_ksize", "fit_px", "level_fraction", "open_grid
 
 
 @dataclass
-class Body:
+class SegmentedBody:
+    """One dark body segmented in a ground camera's frame (canopy or payload, not yet told apart)."""
     centroid: np.ndarray      # (2,) u, v of the filled body's centroid, px
     area: float               # filled pixel count: the "size" compared in classification
     bbox: tuple               # (x, y, w, h), px
@@ -173,7 +174,7 @@ def segment_bodies(gray: np.ndarray, *, min_area_px: float = ScoringConfig.min_a
                    canny_low_ratio: float = ScoringConfig.canny_low_ratio,
                    sensitivity_steps: int = ScoringConfig.sensitivity_steps,
                    close_px: int = ScoringConfig.close_px, open_px: int = ScoringConfig.open_px,
-                   hole_contrast: float = ScoringConfig.hole_contrast) -> tuple[list[Body], float]:
+                   hole_contrast: float = ScoringConfig.hole_contrast) -> tuple[list[SegmentedBody], float]:
     """The large bodies of an 8-bit gray frame, largest first, at the first sensitivity that
     gives at least two, and that sensitivity s in [0, 1] (Canny high threshold
     canny_high_max * (canny_high_min / canny_high_max) ** s). When none gives two: the
@@ -239,7 +240,7 @@ def _fill_dark_holes(edges: np.ndarray, gray: np.ndarray, min_area: float, hole_
     return np.where(fill[labels] | (labels == 0), 255, 0).astype(np.uint8)
 
 
-def _large_bodies(mask: np.ndarray, min_area: float, max_area: float, reject_border: bool) -> list[Body]:
+def _large_bodies(mask: np.ndarray, min_area: float, max_area: float, reject_border: bool) -> list[SegmentedBody]:
     import cv2
 
     H, W = mask.shape
@@ -253,7 +254,7 @@ def _large_bodies(mask: np.ndarray, min_area: float, max_area: float, reject_bor
             continue
         sub = (labels[y:y + h, x:x + w] == i).astype(np.uint8)
         contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(x, y))
-        bodies.append(Body(np.array(centroids[i], dtype=np.float64), float(area), (x, y, w, h),
+        bodies.append(SegmentedBody(np.array(centroids[i], dtype=np.float64), float(area), (x, y, w, h),
                            max(contours, key=len)))
     bodies.sort(key=lambda b: -b.area)
     return bodies
@@ -261,10 +262,10 @@ def _large_bodies(mask: np.ndarray, min_area: float, max_area: float, reject_bor
 
 # -------------------------------------------------------------- classification
 
-def classify_system(bodies: Sequence[Body], *, size_ratio=ScoringConfig.size_ratio,
+def classify_system(bodies: Sequence[SegmentedBody], *, size_ratio=ScoringConfig.size_ratio,
                     require_below: bool = ScoringConfig.require_below,
                     ambiguity_ratio: float = ScoringConfig.ambiguity_ratio,
-                    prior=None) -> tuple[Body | None, Body | None, str]:
+                    prior=None) -> tuple[SegmentedBody | None, SegmentedBody | None, str]:
     """(canopy, payload, status) from segmented bodies. A pair qualifies when the smaller
     body's area is within size_ratio of the larger's and (require_below) its centroid is
     below the larger's. Two bodies: "ok", or why not ("size ratio", "payload not below").

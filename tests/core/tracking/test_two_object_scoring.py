@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from chutescope.core.errors import InputError
-from chutescope.core.tracking.two_object_scoring import Body, ScoringConfig, classify_system, darkest_spot, filter_outliers, score_camera, segment_bodies
+from chutescope.core.tracking.two_object_scoring import SegmentedBody, ScoringConfig, classify_system, darkest_spot, filter_outliers, score_camera, segment_bodies
 
 H, W = 480, 640
 SKY_TOP, SKY_BOTTOM = 215.0, 175.0
@@ -99,7 +99,7 @@ def render(canopy=(320.0, 170.0), payload=None, *, canopy_axes=CANOPY_AXES, payl
 
 
 def _body(u, v, area):
-    return Body(np.array([u, v], float), float(area), (int(u) - 5, int(v) - 5, 10, 10),
+    return SegmentedBody(np.array([u, v], float), float(area), (int(u) - 5, int(v) - 5, 10, 10),
                 np.zeros((0, 1, 2), np.int32))
 
 
