@@ -20,6 +20,7 @@ from typing import Callable
 
 from .errors import InputError
 from .footage.take import Take, load_take
+from .options import JobOptions
 
 
 @dataclass(frozen=True)
@@ -155,16 +156,11 @@ def _staged(progress, name: str):
 
 # ---- products: whatever the take's tracks and clouds allow ----------------------------------------
 @dataclass
-class ProductsJobConfig:
+class ProductsJobConfig(JobOptions):
     """`products` on any take: the canopy products' options and the system products' options."""
+    what = "products"
     canopy: dict | None = None
     system: dict | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "ProductsJobConfig":
-        from .options import check_option_keys
-
-        return cls(**check_option_keys(cls, d, "products"))
 
 
 def run_products(take: Take, config: ProductsJobConfig | None = None, progress=None) -> dict:

@@ -15,3 +15,13 @@ def check_option_keys(cls, d: dict | None, what: str) -> dict:
     if unknown:
         raise InputError(f"unknown {what} options: {', '.join(unknown)}", fix=f"use some of: {', '.join(sorted(known))}")
     return d
+
+
+class JobOptions:
+    """Base of a job's Config dataclass: from_dict(d) refuses unknown keys, naming the job's
+    options as `what` says (a class attribute, not a field)."""
+    what = "job"
+
+    @classmethod
+    def from_dict(cls, d: dict | None):
+        return cls(**check_option_keys(cls, d, cls.what))

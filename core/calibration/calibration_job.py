@@ -17,7 +17,7 @@ import numpy as np
 from .boards.spec import Board, load_board
 from .rig_calibration import CalibrationResult, Observation, calibrate_rig
 from ..errors import InputError
-from ..options import check_option_keys
+from ..options import JobOptions
 from ..runtime.frame_runner import process_pool
 from ..footage.frames import open_source
 from ..geometry.rotation import rodrigues_from_rotation
@@ -178,17 +178,14 @@ def run_calibration(out_dir: str | Path, board_path: str | Path, sources: dict[s
 
 
 @dataclass
-class Config:
+class Config(JobOptions):
     """The job catalogue's options (core.jobs): the take's [calibration_footage], written to
     take.paths.calibration."""
+    what = "calibration"
     model: str = "k1k2p1p2k3"
     every: int = 1
     workers: int | None = None
     export: tuple = ()
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "Config":
-        return cls(**check_option_keys(cls, d, "calibration"))
 
 
 def run(take, config: Config | None = None, progress=None) -> CalibrationResult:

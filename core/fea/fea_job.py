@@ -53,7 +53,7 @@ import numpy as np
 
 from ..reconstruction.cloud_store import finished_frames, frame_file, read_frame_clouds
 from ..errors import InputError
-from ..options import check_option_keys
+from ..options import JobOptions
 from ..footage.take import Take
 from .fea_align import (align_mesh, align_window, brief_report, check_near, cloud_covariances, initial_alignment,
                         line_of_sight_covariances, residuals, transform_change)
@@ -379,8 +379,9 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
 
 
 @dataclass
-class Config:
+class Config(JobOptions):
     """The job catalogue's options (core.jobs). mesh None: the take.toml's [fea] mesh."""
+    what = "FEA"
     mesh: str | None = None
     units: str | None = None               # None: the take.toml's [fea] units, else m
     align: str = "icp"
@@ -390,10 +391,6 @@ class Config:
     axial: str = "fit"
     fit_scale: bool = False
     align_kind: str | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "Config":
-        return cls(**check_option_keys(cls, d, "FEA"))
 
 
 def run(take: Take, config: Config | None = None, progress=None) -> dict:

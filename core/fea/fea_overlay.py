@@ -50,6 +50,7 @@ from ..errors import InputError
 from .fea_compare import STAT_COLUMNS, SurfaceQuery, distance_stats
 from .fea_job import csv_number, histogram_png, take_root   # one histogram, number format and take root
 from ..footage.take_paths import TakePaths
+from ..options import JobOptions
 
 FEA_DIR = "fea"
 COMPARISON_FILE = "comparison.csv"
@@ -325,18 +326,13 @@ def prepare_overlay(take, mesh_path, *, units: str = "m", align: str = "icp", ki
 
 
 @dataclass
-class OverlayConfig:
+class OverlayConfig(JobOptions):
     """The job catalogue's options for Blender's overlay (core.jobs "fea-overlay")."""
+    what = "FEA overlay"
     mesh: str = ""
     units: str = "m"
     align: str = "icp"
     kind: str = "triplet"
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "OverlayConfig":
-        from ..options import check_option_keys
-
-        return cls(**check_option_keys(cls, d, "FEA overlay"))
 
 
 def run_overlay(take, config: OverlayConfig, progress=None) -> dict:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..options import check_option_keys
+from ..options import JobOptions
 from .cloud_store import ATTRIBUTES, KINDS, Cloud, finished_frames, frame_file, read_frame_clouds
 
 _PLY_TYPE = {np.dtype(np.float64): "double", np.dtype(np.float32): "float", np.dtype(np.uint8): "uchar",
@@ -76,14 +76,11 @@ def export_clouds(clouds_dir: str | Path, out_dir: str | Path, *, frames=None, k
 
 
 @dataclass
-class Config:
+class Config(JobOptions):
     """The job catalogue's options (core.jobs): out_dir None: take.paths.export / "ply"."""
+    what = "export"
     out_dir: str | None = None
     frames: list | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "Config":
-        return cls(**check_option_keys(cls, d, "export"))
 
 
 def run(take, config: Config | None = None, progress=None) -> dict:

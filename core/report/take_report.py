@@ -38,6 +38,7 @@ from .format import build_section
 from .products import products_section
 from .sections import calibration_section, reconstruction_section, take_section, timebase_section, vent_section
 from .truth import truth_section
+from ..options import JobOptions
 
 TEMPLATE = Path(__file__).with_name("report_template.html.j2")
 
@@ -134,15 +135,10 @@ def write_report(take_dir: str | Path, *, make_plots: bool = True) -> Path:
 
 
 @dataclass
-class Config:
+class Config(JobOptions):
     """The job catalogue's options (core.jobs)."""
+    what = "report"
     make_plots: bool = True
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "Config":
-        from ..options import check_option_keys
-
-        return cls(**check_option_keys(cls, d, "report"))
 
 
 def run(take, config: Config | None = None, progress=None) -> dict:

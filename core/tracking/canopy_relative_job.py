@@ -36,7 +36,7 @@ import numpy as np
 
 from .canopy_colour import OK, CanopyMeasurement, flag_inconsistent, measure_frame, undistortion_maps, wrap_deg
 from ..errors import ChuteScopeError, InputError
-from ..options import check_option_keys
+from ..options import JobOptions
 from ..footage.take import Take, require_take, write_atomic
 
 COLUMNS = ["frame", "time_s", "u_px", "v_px", "dx_m", "dy_m", "twist_deg", "status"]
@@ -211,14 +211,11 @@ def compare_with_truth(take: Take, name: str, tb, results: list[CanopyMeasuremen
 
 
 @dataclass
-class Config:
+class Config(JobOptions):
     """The job catalogue's options (core.jobs): None takes the take's [payload_camera] values."""
+    what = "canopy-relative"
     camera: str | None = None
     trailing_distance_m: float | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "Config":
-        return cls(**check_option_keys(cls, d, "canopy-relative"))
 
 
 def run(take: Take, config: Config | None = None, progress=None) -> dict:
@@ -228,10 +225,9 @@ def run(take: Take, config: Config | None = None, progress=None) -> dict:
 
 
 @dataclass
-class PlotsConfig:
-    @classmethod
-    def from_dict(cls, d: dict | None) -> "PlotsConfig":
-        return cls(**check_option_keys(cls, d, "canopy-relative plot"))
+class PlotsConfig(JobOptions):
+    """The canopy-relative plots take no options."""
+    what = "canopy-relative plot"
 
 
 def run_plots(take: Take, config: PlotsConfig | None = None, progress=None) -> dict:
