@@ -29,8 +29,10 @@ def take_unavailable(context) -> str | None:
 
 
 def fail(operator, state, msg: str, prefix: str = "") -> set:
-    """Record a failure on the step's state (the panel shows it) and report it."""
-    state.status, state.message = "failed", msg
+    """Record a failure on the step's state (the panel shows it; None: an action that is no step
+    of its own, whose failure must not mark the step failed) and report it."""
+    if state is not None:
+        state.status, state.message = "failed", msg
     operator.report({"ERROR"}, prefix + msg)
     return {"CANCELLED"}
 
@@ -300,6 +302,10 @@ class CoreJobOperator(ModalJobOperator):
         from ..core.jobs import run_job_at
         from .jobs import Job
 
+        reason = step_running(context, self.job_step)
+        if reason:  # the running job keeps its state and status line
+            self.report({"ERROR"}, reason)
+            return {"CANCELLED"}
         take = scene_take(context.scene)
         config = self.job_config(context, take)
         self._tracker = JobProgress()

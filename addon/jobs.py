@@ -1,4 +1,4 @@
-"""Long work off Blender's main thread: each operator's core job (core/job_entries.py) runs in
+"""Long work off Blender's main thread: each operator's job of the catalogue (core/jobs.py) runs in
 its own process (core/runtime/job_process.py), polled by a modal operator on a timer; in background
 mode (`blender -b`) the same job runs blocking in Blender's process, since timers never fire
 there. Job processes still there when Blender closes are killed (their finished frames are kept)."""

@@ -234,10 +234,11 @@ def build_relative_empty(scene, take, path) -> tuple[int, int]:
 VENT, BODIES, RELATIVE_FILE = "vent", ("canopy", "payload"), "canopy_relative.csv"
 
 
-def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
+def import_take_tracks(scene, take, warn=print) -> list[str]:
     """Empties from TAKE/analysis/tracks: vent.csv (raw and smooth), canopy.csv and payload.csv,
-    canopy_relative.csv and every hand_*.csv. Returns (what was imported, warnings); raises
-    InputError when there is no track file at all."""
+    canopy_relative.csv and every hand_*.csv. Returns what was imported; warn(text) is told at
+    once of what was not (a later bad file must not lose it). Raises InputError when there is
+    no track file at all, or for a malformed one."""
     from ..core.errors import ChuteScopeError, InputError
     from ..core.tracking.track_files import read_track_csv
 
@@ -250,7 +251,7 @@ def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
         raise InputError(f"no track files (vent.csv, canopy.csv and payload.csv, {RELATIVE_FILE} or hand_*.csv)",
                          path=folder, fix="press Track Vent, Track Canopy and Payload or Track Canopy from Payload "
                                           "(or run `chutescope track TAKE --target ...`)")
-    done, warnings = [], []
+    done = []
 
     def ok(track) -> str:
         return f"{int(track.ok.sum())}/{len(track.frame)}"
@@ -260,7 +261,7 @@ def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
         built = build_track_empties(scene, take, track, VENT)
         done.append(f"vent {ok(track)} frames" + ("" if built["smooth"] is not None else " (no smoothed track)"))
     elif not body_files and not relative_file.is_file():
-        warnings.append(f"file {vent_file}: no vent track yet")
+        warn(f"file {vent_file}: no vent track yet")
     for path in body_files:
         track = read_track_csv(path)
         build_track_empties(scene, take, track, path.stem)
@@ -270,9 +271,9 @@ def import_take_tracks(scene, take) -> tuple[list[str], list[str]]:
             n_ok, n = build_relative_empty(scene, take, relative_file)
             done.append(f"canopy relative {n_ok}/{n} frames")
         except ChuteScopeError as exc:   # the other tracks still come in
-            warnings.append(str(exc))
+            warn(str(exc))
     for path in hand_files:
         track = read_track_csv(path)
         build_track_empties(scene, take, track, HAND_PREFIX + path.stem[len("hand_"):])
         done.append(f"{path.stem[len('hand_'):]} {ok(track)}")
-    return done, warnings
+    return done

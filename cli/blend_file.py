@@ -48,7 +48,7 @@ def import_results(scene, take, notes: list) -> list[str]:
 
     imported = []
     steps = (("clouds", take.paths.clouds, lambda: [", ".join(import_take_clouds(take.root, scene=scene))]),
-             ("tracks", take.paths.tracks, lambda: _with_notes(import_take_tracks(scene, take), notes)),
+             ("tracks", take.paths.tracks, lambda: import_take_tracks(scene, take, warn=notes.append)),
              ("products", take.paths.products, lambda: import_take_products(scene, take)))
     for what, folder, run in steps:
         if not folder.is_dir():
@@ -58,9 +58,3 @@ def import_results(scene, take, notes: list) -> list[str]:
         except ChuteScopeError as exc:
             notes.append(f"{what} not imported: {exc}")
     return imported
-
-
-def _with_notes(done_and_warnings, notes: list) -> list[str]:
-    done, warnings = done_and_warnings
-    notes.extend(warnings)
-    return done

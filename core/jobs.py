@@ -7,7 +7,7 @@ and runs one step or the whole pipeline. The CLI and Blender's operators are two
 doors onto these same jobs.
 
     run_job("track-vent", take, {"vent_diameter_m": 1.5, "range_m": 45}, progress)
-    run_pipeline(take, until="products")
+    run_pipeline(take, until="canopy-products")
 
 Progress has one shape everywhere: progress(done, total, *, stage=None, frame=None, failed=False)
 — `stage` a few words for what is being counted, `frame` the frame set just finished, `failed`
@@ -15,7 +15,7 @@ whether it failed. A pipeline's step passes its own name as the stage."""
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, is_dataclass
+from dataclasses import dataclass
 from typing import Callable
 
 from .errors import InputError
@@ -94,7 +94,7 @@ def job_config(name: str, config=None):
     cls, _ = _spec(name).entry()
     if config is None or isinstance(config, dict):
         return cls.from_dict(config or {})
-    if is_dataclass(config) or isinstance(config, cls):
+    if isinstance(config, cls):
         return config
     raise InputError(f"the {name} job's options must be a dict, not {type(config).__name__}")
 
@@ -136,7 +136,7 @@ def run_pipeline(take: Take, *, until: str | None = None, start: str | None = No
     if first > last:
         raise InputError(f"--from {start} comes after --until {until}", fix="the steps run " + " -> ".join(steps))
     configs = dict(configs or {})
-    if "canopy-products" in steps[first:last + 1] and "report" in steps:
+    if "canopy-products" in steps[first:last + 1] and "report" in steps[first:last + 1]:
         # the report is its own last step, after the FEA comparison
         configs["canopy-products"] = dict(configs.get("canopy-products") or {}, report=False)
     summaries = {}

@@ -89,7 +89,8 @@ class CHUTESCOPE_OT_show_detections(bpy.types.Operator):
             self.report({"INFO"}, "Showing calibration detections" if shown else "Showing the take's footage")
             return {"FINISHED"}
 
-        return run_step(self, context.scene.chutescope_calibration, self.bl_label, toggle)
+        # a failure here is the view's, not the calibration's: the calibration stays done
+        return run_step(self, None, self.bl_label, toggle)
 
 
 CLASSES = (CHUTESCOPE_OT_calibrate_rig, CHUTESCOPE_OT_show_detections)

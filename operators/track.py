@@ -14,9 +14,7 @@ def import_tracks(operator, context, take) -> set:
     state = context.scene.chutescope_tracking
 
     def build():
-        done, warnings = import_take_tracks(context.scene, take)
-        for warning in warnings:
-            operator.report({"WARNING"}, warning)
+        done = import_take_tracks(context.scene, take, warn=lambda text: operator.report({"WARNING"}, text))
         state.status, state.message = "done", "Imported " + "; ".join(done)
         operator.report({"INFO"}, state.message)
         return {"FINISHED"}

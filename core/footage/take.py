@@ -121,7 +121,7 @@ class Take:
 
         rig = load_rig(self.calibration, format=self.calibration_format, units=self.calibration_units)
         check_names_match(rig, self.camera_names, self.calibration)
-        return rig.ordered(self.camera_names)
+        return rig.ordered(self.camera_names, source=str(self.calibration))
 
     def rig_in_use(self, rig_file: str | Path | None = None) -> tuple[Rig, str]:
         """(rig in the take's camera order, its file): `rig_file` where one is given and is not the
@@ -138,7 +138,7 @@ class Take:
         if missing:
             raise InputError(f"the rig file has no cameras {', '.join(missing)}", path=path,
                              fix="give a calibration of the take's cameras")
-        return rig.ordered(self.camera_names), str(path)
+        return rig.ordered(self.camera_names, source=str(path)), str(path)
 
     def clouds_rig_file(self) -> Path | None:
         """The rig file the take's last reconstruction triangulated with (reconstruct_run.json),

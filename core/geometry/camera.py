@@ -244,9 +244,10 @@ class Rig:
     def __iter__(self):
         return iter(self.cameras)
 
-    def ordered(self, names) -> "Rig":
-        """The cameras called `names`, in that order (KeyError for a missing one)."""
-        return Rig([self[n] for n in names], source=self.source)
+    def ordered(self, names, source: str | None = None) -> "Rig":
+        """The cameras called `names`, in that order (KeyError for a missing one); `source`
+        names the file they came from (default: this rig's)."""
+        return Rig([self[n] for n in names], source=self.source if source is None else source)
 
     def __getitem__(self, key: int | str) -> Camera:
         if isinstance(key, str):

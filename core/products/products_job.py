@@ -51,6 +51,7 @@ from .area_silhouette import cloud_scaled_series
 from ..geometry.camera import Rig
 from ..reconstruction.cloud_store import FrameClouds, finished_frames, frame_file, read_frame_clouds
 from ..errors import ChuteScopeError, InputError
+from ..options import check_option_keys
 from ..csv_table import write_csv as _write_csv
 from ..footage.take import Take, require_take, write_atomic
 
@@ -85,7 +86,7 @@ class ProductsConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "ProductsConfig":
-        return cls(**(d or {}))
+        return cls(**check_option_keys(cls, d, "products"))
 
 
 Config = ProductsConfig

@@ -141,7 +141,7 @@ def _take(root: str) -> Take:
 def _rig(path: str, names: tuple[str, ...]) -> Rig:
     from ..geometry.rig_io import load_rig
 
-    return load_rig(path, format="anipose").ordered(names)
+    return load_rig(path, format="anipose").ordered(names, source=path)
 
 
 @functools.lru_cache(maxsize=16)

@@ -31,6 +31,11 @@ def test_calibrate_rig_operator_updates_cameras(clean_blend, tmp_path):
     assert (take / "analysis" / "calibration" / "overlay" / "cam2" / "000029.png").is_file()
     assert bpy.ops.chutescope.show_detections() == {"FINISHED"}
     assert not any(bg.show_background_image for bg in cam2.data.background_images if bg.clip.name.endswith("detections"))
+    # the view failing (its detections gone) is reported, and the calibration stays done
+    (take / "analysis" / "calibration" / "detections.json").unlink()
+    with pytest.raises(RuntimeError, match="detections"):
+        bpy.ops.chutescope.show_detections()
+    assert state.status == "done" and bpy.ops.chutescope.show_detections.poll()
 
 
 def test_calibrate_rig_is_disabled_without_footage(clean_blend):

@@ -19,7 +19,7 @@ from chutescope.core.errors import ChuteScopeError, InputError
 from chutescope.core.runtime.frame_runner import WORKER_DIED, ConsoleProgress, RunSummary, run_frames
 
 ROOT = Path(__file__).resolve().parents[3]
-# Spawned workers unpickle the toy tasks below as tests.core.test_frame_runner: make that
+# Spawned workers unpickle the toy tasks below as tests.core.runtime.test_frame_runner: make that
 # importable in them also when pytest is started as `pytest` (sys.path then lacks the checkout).
 if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
