@@ -107,15 +107,17 @@ def histogram_png(path: Path, d: np.ndarray, title: str) -> None:
     fig.savefig(path)
 
 
-def reconstruction_rig(root: Path):
+def reconstruction_rig(take):
     """(rig in the take's camera order, its file) the clouds were triangulated with, or
-    (None, why) when it cannot be had (no take.toml, no calibration)."""
-    from ..footage.take import load_take
+    (None, why) when it cannot be had (a folder without take.toml, no calibration). `take`: a
+    Take, or a take's folder (read here)."""
+    from ..footage.take import Take, load_take
 
-    try:
-        take = load_take(root)
-    except (InputError, OSError) as e:
-        return None, f"no take.toml ({getattr(e, 'what', e)})"
+    if not isinstance(take, Take):
+        try:
+            take = load_take(take)
+        except (InputError, OSError) as e:
+            return None, f"no take.toml ({getattr(e, 'what', e)})"
     try:
         return take.rig_in_use(take.clouds_rig_file())
     except (InputError, OSError, KeyError, ValueError) as e:
@@ -298,7 +300,7 @@ def run_fea(take, mesh_path, *, units: str = "m", align: str = "icp", frames=Non
         raise InputError("--align axis/icp needs the vent track", path=paths.tracks / "vent.csv",
                          fix=f"run `bin/chutescope track {root} --target vent`, or use --align none")
     piv = np.asarray(pivot if pivot is not None else (track_pivot if track_pivot is not None else [0, 0, 0]), float)
-    rig, rig_source = reconstruction_rig(root) if align == "icp" else (None, "not used")
+    rig, rig_source = reconstruction_rig(take) if align == "icp" else (None, "not used")
     fit_kinds = ("triplet", "pairwise") if align_kind == "both" else (align_kind,)
 
     compared, fit_points = {}, {}
