@@ -59,6 +59,8 @@ def cmd_reconstruct(args) -> int:
             print(f"  computed again: {', '.join(pose['computed_again_because'])} changed since the stored one")
     else:
         print(f"pose correction {pose.get('status')}: {pose.get('reason', '')}".rstrip(": "))
+        if pose.get("status") != "off":
+            print("  the clouds use the calibration as given")
     print(f"frame sets: {result['frames_done']} reconstructed, {result['frames_skipped']} already finished, "
           f"{len(result['frames_failed'])} failed, in {result['seconds']:.1f} s -> {result['clouds_dir']}")
     for k, reason in result["frames_failed"][:20]:

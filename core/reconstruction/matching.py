@@ -113,6 +113,32 @@ def _segments(ci: Camera, cj: Camera, xn_i: np.ndarray, depth_range) -> tuple[np
     return a @ K.T + c, b @ K.T + c, valid & np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
 
 
+def clip_segments(a: np.ndarray, b: np.ndarray, valid: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The segments a-b clipped to the box lo..hi (Liang-Barsky); a segment missing the box
+    becomes invalid. Whatever the rig's geometry, a clipped segment is at most the box's
+    diagonal long, so the search along it has bounded cost: a far depth seen past an epipole
+    projects thousands of image widths away."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    d = b - a
+    t0 = np.zeros(len(a))
+    t1 = np.ones(len(a))
+    keep = valid & np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(2):
+            for p, q in ((-d[:, axis], a[:, axis] - lo[axis]), (d[:, axis], hi[axis] - a[:, axis])):
+                parallel = p == 0
+                keep &= ~(parallel & (q < 0))
+                r = q / p
+                t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
+                t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
+    keep &= t0 <= t1
+    t0, t1 = np.where(keep, t0, 0.0), np.where(keep, t1, 1.0)
+    a_new = np.where(keep[:, None], a + t0[:, None] * d, a)
+    b_new = np.where(keep[:, None], a + t1[:, None] * d, b)
+    return a_new, b_new, keep
+
+
 def _within_gate(pix_j: np.ndarray, a: np.ndarray, b: np.ndarray, ii: np.ndarray, jj: np.ndarray,
                  gate: float) -> tuple[np.ndarray, np.ndarray]:
     """The candidate pairs (sorted, once each) whose feature of j lies within `gate` of i's segment."""
@@ -316,7 +342,11 @@ def match_pair(ci: Camera, cj: Camera, i: int, j: int, feat_i, feat_j, xn_i: np.
         return empty
     pix_j = np.where(ok_j[:, None], cj.normalized_to_pixels(np.where(ok_j[:, None], xn_j, 0.0)), 1e12)
     a, b, valid = _segments(ci, cj, np.where(ok_i[:, None], xn_i, 0.0), options.depth_range_m)
-    valid &= ok_i
+    # only the part of a segment within the gate of some feature of j can give a candidate
+    # (the nearest point of a segment to a feature lies within the gate of it): the box of j's
+    # features grown by the gate holds every candidate
+    box = pix_j[ok_j]
+    a, b, valid = clip_segments(a, b, valid & ok_i, box.min(0) - gate - 1.0, box.max(0) + gate + 1.0)
     rot = rectifying_rotations(ci, cj)
     found = None if rot is None else _candidates_rectified(ci, cj, rot, xn_i, xn_j, ok_j, pix_j, a, b, valid, gate)
     ii, jj = found if found is not None else _candidates(pix_j, cKDTree(pix_j), a, b, valid, gate, options.piece_px)

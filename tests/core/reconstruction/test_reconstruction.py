@@ -776,3 +776,77 @@ def test_command_line_defaults_are_the_configs():
     assert args.pose_finest_octave == config.pose_finest_octave
     assert args.pose_suppress_lines == config.pose_suppress_lines
     assert args.pose_coarse_to_fine == config.pose_coarse_to_fine
+
+
+def _ring_rig(n: int = 16, radius: float = 0.67, size=(640, 480), f: float = 3300.0) -> Rig:
+    """n cameras on a horizontal ring, each looking at the ring's centre (Middlebury's dino ring:
+    baselines of every direction, some through the other cameras' fields of view)."""
+    from chutescope.core.geometry.camera import Camera
+
+    cams = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        centre = radius * np.array([np.cos(a), np.sin(a), 0.1 * np.sin(3 * a)])
+        z = -centre / np.linalg.norm(centre)
+        x = np.cross([0.0, 0.0, 1.0], z)
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        K = [[f, 0, size[0] / 2 - 0.5], [0, f, size[1] / 2 - 0.5], [0, 0, 1]]
+        cams.append(Camera(f"cam{k + 1:02d}", size[0], size[1], K, R=R, t=-R @ centre))
+    return Rig(cams)
+
+
+def test_matching_on_a_ring_of_16_cameras_stays_bounded_in_memory():
+    # with the default depth range (5-1000 m) and an object 0.67 m away, the rays' far ends seen
+    # past an epipole project thousands of image widths away; unclipped, the k-d tree search
+    # along them asked for 788 TiB on the real 16-camera ring
+    import tracemalloc
+    from types import SimpleNamespace
+
+    from chutescope.core.reconstruction import matching as m
+
+    rig = _ring_rig()
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-0.05, 0.05, (500, 3))
+    desc = rng.normal(size=(500, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    feats = [SimpleNamespace(descriptors=desc) for _ in rig]
+    xn = [normalized(c, c.project(X)) for c in rig]
+    for opts in (m.MatchOptions(), m.MatchOptions(depth_range_m=(0.4, 1.0))):
+        tracemalloc.start()
+        found = {}
+        for i, j in [(i, j) for i in range(len(rig)) for j in range(i + 1, len(rig))]:
+            found[i, j] = len(m.match_pair(rig[i], rig[j], i, j, feats[i], feats[j], xn[i], xn[j], opts))
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 200e6, f"{peak / 1e6:.0f} MB"
+        if opts.depth_range_m == (0.4, 1.0):
+            # the true matches (same point, same descriptor) are found in every pair that sees them
+            assert min(found.values()) >= 450
+        else:
+            assert max(found.values()) == 0     # no point lies 5 m or farther
+
+
+def test_clipped_segments_keep_every_candidate_of_the_unclipped_ones():
+    from scipy.spatial import cKDTree
+
+    from chutescope.core.reconstruction import matching as m
+
+    rig = _ring_rig(n=6)
+    rng = np.random.default_rng(9)
+    ci, cj = rig[0], rig[2]
+    X = rng.uniform(-0.05, 0.05, (400, 3))
+    xn_i = normalized(ci, ci.project(X))
+    pix_j = np.vstack([cj.project(X), np.column_stack([rng.uniform(0, 640, 400), rng.uniform(0, 480, 400)])])
+    a, b, valid = m._segments(ci, cj, xn_i, (0.3, 1.5))
+    gate = 3.0
+    a2, b2, valid2 = m.clip_segments(a, b, valid, pix_j.min(0) - gate - 1, pix_j.max(0) + gate + 1)
+    assert valid2.sum() > 0 and np.all(np.linalg.norm(b2 - a2, axis=1)[valid2] <= np.hypot(652, 492) + 1e-6)
+    tree = cKDTree(pix_j)
+    full = m._candidates(pix_j, tree, a, b, valid, gate, 24.0)
+    clipped = m._candidates(pix_j, tree, a2, b2, valid2, gate, 24.0)
+    assert len(full[0]) > 400 and all(np.array_equal(p, q) for p, q in zip(full, clipped))
+    # a segment that misses the box is invalid; one inside it is unchanged
+    a3, b3, v3 = m.clip_segments(np.array([[-50.0, -50], [10, 10]]), np.array([[-40.0, -10], [20, 30]]),
+                                 np.array([True, True]), (0, 0), (100, 100))
+    assert v3.tolist() == [False, True] and np.allclose(a3[1], [10, 10]) and np.allclose(b3[1], [20, 30])
