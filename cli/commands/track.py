@@ -63,8 +63,8 @@ def _cmd_track_relative(args) -> int:
     from ...core.footage.take import load_take
 
     with ConsoleProgress("canopy-relative", unit="set") as progress:
-        s = run_job("track-canopy-relative", load_take(args.take), {"trailing_distance_m": args.trailing_distance},
-                    progress)
+        s = run_job("track-canopy-relative", load_take(args.take),
+                    {"trailing_distance_m": args.trailing_distance, "panels": tuple(args.panels.split(","))}, progress)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(s.get("counts", {}).items()))
     print(f"canopy-relative: {counts}; {s['seconds_per_frame'] * 1000:.0f} ms per frame; twist "
           f"{s.get('twist_convention', '')}")
@@ -153,6 +153,9 @@ def add_parser(sub) -> None:
                                                "found; canopy,payload default: the middle frame set)")
     trk.add_argument("--trailing-distance", type=float, metavar="M",
                      help="canopy-relative: camera to canopy distance, metres (default: the take's [payload_camera])")
+    trk.add_argument("--panels", default="red,green", metavar="FIRST,SECOND",
+                     help="canopy-relative: the two panel colours (red, orange, yellow, green, cyan, blue, magenta, "
+                          "or hues in degrees); the twist is the direction from SECOND to FIRST (default red,green)")
     trk.add_argument("--no-outlier-filter", action="store_true",
                      help="canopy,payload: keep the pixel histories' outliers")
     trk.add_argument("--vent-radius-px", type=float, help="template radius in pixels (default: found by search)")

@@ -4,11 +4,14 @@ along the canopy's body x axis (red toward +x).
 
 Per frame and per colour, one function per step:
 
-1. grayscale: red = R - (G + B) / 2 (the paper's), green = G - (R + B) / 2;
+1. grayscale: the colour's chroma along its hue (for red the paper's R - (G + B) / 2, for
+   green G - (R + B) / 2; any hue the same way: PANEL_HUES, or degrees). The panel is found
+   in that less the chroma across the hue, floored at 0: yellow fabric (60 deg from red and
+   from green) scores half a red panel in R - (G + B) / 2 and 0 here; the sub-pixel moments
+   (step 5) use the chroma along the hue, which is linear in a pixel's mix of colours;
 2. contrast stretch: the background (the image median) to 0 and the colour's peak (the
-   maximum of the 3x3 median-filtered grayscale) to 1; a peak under MIN_COLOUR of full scale
-   (R not that far above the mean of G and B), or less than MIN_CONTRAST above the
-   background, means the colour is not in the frame;
+   maximum of the 3x3 median-filtered grayscale) to 1; a peak under MIN_COLOUR of full scale,
+   or less than MIN_CONTRAST above the background, means the colour is not in the frame;
 3. threshold at half;
 4. erode/dilate (an opening of growing size) until a single isolated body remains, the
    largest concentration of the colour; the body is then the thresholded component that
@@ -21,14 +24,17 @@ Per frame and per colour, one function per step:
 
 Then the canopy centre is the midpoint of the two panels' centroids (normalized undistorted
 x, y: dx, dy in metres = x, y times the trailing distance; u, v = that point through the
-distorted camera). The twist is the major principal axis of the two panels taken together
-(their second moments about the common centroid), a line known up to 180 deg; the second
-colour resolves it to the full 360 deg: the direction from the green centroid to the red.
-Twist in (-180, 180] deg, zero when red points along camera +x, positive toward camera +y.
+distorted camera). The twist is the direction from the green centroid to the red one, in
+(-180, 180] deg, zero when red lies along camera +x from green, positive toward camera +y.
+It needs nothing of the panels' shapes or layout: on the paper's canopy (panels on opposite
+sides along the body x axis) it is the two panels' major axis; where a panel is a square cell
+beside a wide one, their major axis says nothing of the direction between them.
 
 A frame that cannot be measured is flagged and its values left empty, never guessed:
 "no red panel" / "no green panel" (colour absent), "panel at image edge" (cut by the frame),
-"glare" (saturated pixels on or near the canopy: the non-sky region that holds the panels),
+"glare" (washed-out pixels, every channel clipped, on a panel or along more than
+GLARE_TOUCH_FRACTION of its outline: there the panel's colour is lost; one clipped channel
+of a vivid panel, or clipped white fabric beside it, is not glare),
 "occluded" (a panel in pieces here; over the take, flag_inconsistent: a panel's area,
 elongation or own axis relative to the twist, or the panels' separation, departs from the
 neighbouring frames', all constant while the canopy keeps its distance).
@@ -58,11 +64,16 @@ OCCLUDED = "occluded"
 MIN_COLOUR = 0.10        # the colour's peak grayscale (e.g. R - (G+B)/2), fraction of full scale
 MIN_CONTRAST = 0.10      # colour peak above the background, fraction of full scale
 THRESHOLD = 0.5          # of the stretched grayscale
+SEAM_PX = 2              # seams between a panel's cells up to this wide are bridged (a 3x3 closing)
 MAX_OPENINGS = 12        # erode/dilate steps before the largest body is taken as it is
 PIECE_FRACTION = 0.05    # a thresholded component this size of the body's, near it, is a piece
 SOFT_FULL = 0.85         # a pixel at 85 % of the panel's own level counts as fully covered
-SATURATED = 0.98         # of full scale, in any channel
-GLARE_MARGIN_PX = 3      # saturated pixels this close to the canopy region count
+SATURATED = 0.98         # of full scale: a pixel with every channel this high is washed out
+GLARE_TOUCH_FRACTION = 0.05  # washed-out pixels along this share of a panel's outline flag glare
+# hues (degrees, the chromatic plane's angle from red toward green) of the panel colours by name
+PANEL_HUES = {"red": 0.0, "orange": 30.0, "yellow": 60.0, "green": 120.0, "cyan": 180.0, "blue": 240.0,
+              "magenta": 300.0}
+DEFAULT_PANELS = ("red", "green")
 
 _K3 = np.ones((3, 3), np.uint8)
 
@@ -107,14 +118,47 @@ def rgb_from_frame(frame: np.ndarray, full_scale: float | None = None) -> np.nda
     return (frame[:, :, 2::-1].astype(np.float32) / np.float32(full_scale))
 
 
-def red_grayscale(rgb: np.ndarray) -> np.ndarray:
-    """The paper's red grayscale R - (G + B) / 2: red bright, green, blue and white dark."""
-    return rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2])
+def panel_hue_deg(colour: str) -> float:
+    """A panel colour's hue: a name of PANEL_HUES or a number of degrees."""
+    name = str(colour).strip().lower()
+    if name in PANEL_HUES:
+        return PANEL_HUES[name]
+    try:
+        return float(name) % 360.0
+    except ValueError:
+        raise InputError(f"panel colour {colour!r} is not a colour name or a hue in degrees",
+                         fix=f"use two of {', '.join(PANEL_HUES)} (or hues in degrees), e.g. --panels red,green") from None
 
 
-def green_grayscale(rgb: np.ndarray) -> np.ndarray:
-    """The same for the second colour: G - (R + B) / 2."""
-    return rgb[..., 1] - 0.5 * (rgb[..., 0] + rgb[..., 2])
+def check_panels(panels) -> tuple[str, str]:
+    """The two panel colours (first: the panel the twist points to), checked."""
+    panels = tuple(str(p).strip().lower() for p in panels)
+    if len(panels) != 2:
+        raise InputError(f"the upward camera needs two panel colours, got {len(panels)}: {', '.join(panels)}",
+                         fix="give two, e.g. --panels red,green")
+    a, b = (panel_hue_deg(p) for p in panels)
+    if abs(wrap_deg(a - b)) < 60.0:
+        raise InputError(f"panel colours {panels[0]} and {panels[1]} are hues {abs(wrap_deg(a - b)):.0f} deg apart",
+                         fix="choose two colours at least 60 deg of hue apart (e.g. red and green)")
+    return panels
+
+
+def hue_components(rgb: np.ndarray, hue_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The colour's chroma along hue_deg and across it (the chromatic plane: the red axis
+    R - (G + B) / 2 and (sqrt 3 / 2)(G - B) turned by the hue). Along red it is the paper's
+    R - (G + B) / 2, along green G - (R + B) / 2; both are linear in the pixel's mix of colours."""
+    alpha = rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2])
+    beta = np.float32(math.sqrt(3) / 2) * (rgb[..., 1] - rgb[..., 2])
+    h = math.radians(hue_deg)
+    along = np.float32(math.cos(h)) * alpha + np.float32(math.sin(h)) * beta
+    across = np.float32(-math.sin(h)) * alpha + np.float32(math.cos(h)) * beta
+    return along, across
+
+
+def selective_grayscale(along: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """For finding the panel: chroma along the hue less the chroma across it, floored at 0:
+    bright for the hue, 0 for neutral fabric, sky, risers and hues 45 deg or more away."""
+    return np.maximum(along - np.abs(across), 0.0)
 
 
 @dataclass
@@ -140,7 +184,13 @@ def contrast_stretch(gray: np.ndarray) -> Stretch:
 
 
 def threshold(stretched: np.ndarray, level: float = THRESHOLD) -> np.ndarray:
-    return (stretched >= level).astype(np.uint8)
+    """The pixels at `level` or above, closed over seams up to SEAM_PX wide: a panel sewn from
+    several cells is one body, a riser across it (wider) still cuts it."""
+    import cv2
+
+    size = 2 * (SEAM_PX // 2) + 1      # odd: an even kernel's anchor shifts the body by half a pixel
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    return cv2.morphologyEx((stretched >= level).astype(np.uint8), cv2.MORPH_CLOSE, kernel)
 
 
 @dataclass
@@ -272,9 +322,10 @@ def principal_axes(cov: np.ndarray) -> tuple[float, float, float]:
 
 
 def find_panel(rgb: np.ndarray, colour: str, maps: UndistortionMaps) -> Panel | None:
-    """Steps 1-6 for one colour ("red" or "green"); None when the colour is not there."""
-    gray = red_grayscale(rgb) if colour == "red" else green_grayscale(rgb)
-    st = contrast_stretch(gray)
+    """Steps 1-6 for one colour (a name of PANEL_HUES or a hue in degrees); None when the
+    colour is not there."""
+    gray, across = hue_components(rgb, panel_hue_deg(colour))
+    st = contrast_stretch(selective_grayscale(gray, across))
     if st.high < MIN_COLOUR or st.contrast < MIN_CONTRAST:   # a blue sky's reddest part is no panel
         return None
     body = isolate_body(threshold(st.image))
@@ -290,40 +341,33 @@ def find_panel(rgb: np.ndarray, colour: str, maps: UndistortionMaps) -> Panel | 
     return Panel(colour, area, c, cov, body.area_px, body.pieces, body.openings, at_edge, st.contrast, body.mask)
 
 
-def saturated_near_canopy(rgb: np.ndarray, panels: list[Panel]) -> int:
-    """Saturated pixels (any channel) on or within GLARE_MARGIN_PX of the canopy: the
-    connected non-sky region (blueness B - (R+G)/2 under half the sky's) holding the panels."""
+def washed_out_on_panels(rgb: np.ndarray, panels: list[Panel]) -> tuple[int, str]:
+    """(washed-out pixels that count, which panel): those on a panel (its body with its holes
+    filled: a washed-out patch fails the threshold) and, where they run along more than
+    GLARE_TOUCH_FRACTION of a panel's outline, those touching it."""
     import cv2
 
-    sat = rgb.max(axis=2) >= SATURATED
-    if not sat.any():
-        return 0
-    blue = rgb[..., 2] - 0.5 * (rgb[..., 0] + rgb[..., 1])
-    sky = float(np.median(blue))
-    not_sky = blue < 0.5 * sky if sky > 0.05 else np.ones(blue.shape, bool)   # no blue sky: everything counts
-    panel_px = np.zeros(blue.shape, bool)
+    washed = rgb.min(axis=2) >= SATURATED
+    if not washed.any():
+        return 0, ""
+    total, which = 0, []
     for p in panels:
-        panel_px |= p.mask
-    _, labels = cv2.connectedComponents((not_sky | panel_px).astype(np.uint8), connectivity=8)
-    region = np.isin(labels, np.unique(labels[panel_px]))
-    region = cv2.dilate(region.astype(np.uint8), _K3, iterations=GLARE_MARGIN_PX).astype(bool)
-    return int((sat & region).sum())
+        m = p.mask.astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        filled = cv2.drawContours(np.zeros_like(m), contours, -1, 1, thickness=cv2.FILLED).astype(bool)
+        outline = cv2.dilate(m, _K3).astype(bool) & ~cv2.erode(m, _K3).astype(bool)
+        on = int((washed & filled & ~outline).sum())
+        touching = int((washed & outline).sum())
+        if on or touching > GLARE_TOUCH_FRACTION * max(int(outline.sum()), 1):
+            total += on + touching
+            which.append(p.colour)
+    return total, ", ".join(which)
 
 
 def canopy_twist_deg(red: Panel, green: Panel) -> float:
-    """Major principal axis of the two panels together, resolved by green -> red; (-180, 180]."""
-    A = red.area + green.area
-    c = (red.area * red.centroid + green.area * green.centroid) / A
-    M = np.zeros((2, 2))
-    for p in (red, green):
-        d = p.centroid - c
-        M += p.area * (p.cov + np.outer(d, d))
-    axis = principal_axes(M / A)[0]
+    """The direction from the green centroid to the red one, degrees in (-180, 180]."""
     v = red.centroid - green.centroid
-    direction = math.degrees(math.atan2(v[1], v[0]))
-    if abs(wrap_deg(axis - direction)) > 90.0:
-        axis += 180.0
-    return wrap_deg(axis)
+    return wrap_deg(math.degrees(math.atan2(v[1], v[0])))
 
 
 def wrap_deg(a: float) -> float:
@@ -361,20 +405,22 @@ class CanopyMeasurement:
 
 
 def measure_frame(frame: np.ndarray, maps: UndistortionMaps, trailing_distance_m: float, *,
-                  full_scale: float | None = None) -> CanopyMeasurement:
-    """The canopy's centre and twist in one BGR frame of the upward camera (see the module doc)."""
+                  full_scale: float | None = None, panels=DEFAULT_PANELS) -> CanopyMeasurement:
+    """The canopy's centre and twist in one BGR frame of the upward camera (see the module doc);
+    `panels`: the two panel colours, the first in the role of the paper's red."""
     rgb = rgb_from_frame(frame, full_scale)
     cam = maps.camera
     if rgb.shape[:2] != (cam.height, cam.width):
         raise InputError(f"frame is {rgb.shape[1]}x{rgb.shape[0]} but the calibration says {cam.width}x{cam.height}",
                          camera=cam.name, fix="use the calibration made for this footage")
-    red = find_panel(rgb, "red", maps)
+    first, second = check_panels(panels)
+    red = find_panel(rgb, first, maps)
     if red is None:
-        return CanopyMeasurement(NO_RED)
-    green = find_panel(rgb, "green", maps)
+        return CanopyMeasurement(f"no {first} panel")
+    green = find_panel(rgb, second, maps)
     if green is None:
-        return CanopyMeasurement(NO_GREEN, red=replace(red, mask=None))
-    sat = saturated_near_canopy(rgb, [red, green])
+        return CanopyMeasurement(f"no {second} panel", red=replace(red, mask=None))
+    sat, where = washed_out_on_panels(rgb, [red, green])
     red, green = replace(red, mask=None), replace(green, mask=None)   # a take's worth of masks is too much to keep
     c = 0.5 * (red.centroid + green.centroid)
     uv = cam.normalized_to_pixels(cam.distort_normalized(c))
@@ -383,7 +429,7 @@ def measure_frame(frame: np.ndarray, maps: UndistortionMaps, trailing_distance_m
     if red.at_edge or green.at_edge:
         return m.flagged(AT_EDGE, ", ".join(p.colour for p in (red, green) if p.at_edge))
     if sat:
-        return m.flagged(GLARE, f"{sat} saturated pixels on or near the canopy")
+        return m.flagged(GLARE, f"{sat} washed-out pixels on or along the {where} panel")
     split = [f"{p.colour} in {p.pieces} pieces" for p in (red, green) if p.pieces > 1]
     if split:
         return m.flagged(OCCLUDED, ", ".join(split))
@@ -399,6 +445,7 @@ FLOORS = {"red area": 0.01, "green area": 0.01, "panel separation": 0.002,
           "red axis offset": 0.3, "green axis offset": 0.3}     # the axis offsets in degrees
 LOG_FEATURES = ("red area", "green area", "panel separation", "red elongation", "green elongation")
 CONSISTENCY_SIGMAS = 6.0
+AXIS_MIN_ELONGATION = 1.25   # a panel whose median elongation is below this has no axis to compare
 CONSISTENCY_WINDOW = 15      # frames either side
 MIN_REFERENCE = 4
 
@@ -412,8 +459,8 @@ def panel_features(m: CanopyMeasurement) -> dict[str, float]:
          "panel separation": float(np.linalg.norm(m.red.centroid - m.green.centroid)),
          "red elongation": m.red.elongation, "green elongation": m.green.elongation}
     f = {k: math.log(max(v, 1e-300)) for k, v in f.items()}
-    for p in (m.red, m.green):
-        f[f"{p.colour} axis offset"] = (p.axes[0] - twist + 90.0) % 180.0 - 90.0
+    for role, p in (("red", m.red), ("green", m.green)):   # the roles: the panels may be other colours
+        f[f"{role} axis offset"] = (p.axes[0] - twist + 90.0) % 180.0 - 90.0
     return f
 
 
@@ -430,6 +477,19 @@ def flag_inconsistent(measurements: list[CanopyMeasurement], *, window: int = CO
         return list(measurements)
     names = list(floor)
     table = np.array([[panel_features(measurements[i])[n] for n in names] for i in ok])
+    # a panel's axis offset is an angle modulo 180: centred on its take-wide (doubled-angle)
+    # mean, so an axis across the twist (offsets near +-90) does not wrap between frames
+    for colour in ("red", "green"):
+        c = names.index(f"{colour} axis offset")
+        doubled = np.radians(2 * table[:, c])
+        mean = 0.5 * math.degrees(math.atan2(np.sin(doubled).mean(), np.cos(doubled).mean()))
+        table[:, c] = (table[:, c] - mean + 90.0) % 180.0 - 90.0
+    # a square panel's own major axis turns at random with noise: its offset says nothing
+    for colour in ("red", "green"):
+        elongation = np.exp(np.median(table[:, names.index(f"{colour} elongation")]))
+        if elongation < AXIS_MIN_ELONGATION:
+            keep = [c for c, n in enumerate(names) if n != f"{colour} axis offset"]
+            names, table = [names[c] for c in keep], table[:, keep]
     pos = np.array(ok)
     resid = np.empty_like(table)
     for row, i in enumerate(ok):

@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .canopy_colour import OK, CanopyMeasurement, flag_inconsistent, measure_frame, undistortion_maps, wrap_deg
+from .canopy_colour import (DEFAULT_PANELS, OK, CanopyMeasurement, check_panels, flag_inconsistent, measure_frame,
+                            undistortion_maps, wrap_deg)
 from ..errors import ChuteScopeError, InputError
 from ..options import JobOptions
 from ..footage.take import Take, require_take, write_atomic
@@ -66,11 +67,13 @@ def _camera_and_distance(take: Take, camera: str | None, trailing_distance_m: fl
 
 
 def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m: float | None = None,
-                        progress=None) -> dict:
+                        panels=DEFAULT_PANELS, progress=None) -> dict:
     """Measure every frame set of the take's upward camera and write the track and summary;
-    returns the summary. progress(done, total, frame=frame_set, failed=...) after each frame set."""
+    returns the summary. `panels`: the two panel colours (names or hues), the first the one
+    the twist points to. progress(done, total, frame=frame_set, failed=...) after each frame set."""
     require_take(take, "run_canopy_relative")
     t_start = time.time()
+    panels = check_panels(panels)
     name, D = _camera_and_distance(take, camera, trailing_distance_m)
     cam = take.rig[name]
     src = take.sources[name]
@@ -84,7 +87,7 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
 
     def measure(index: int, frame) -> CanopyMeasurement:
         try:
-            return measure_frame(frame, maps, D, full_scale=src.full_scale)
+            return measure_frame(frame, maps, D, full_scale=src.full_scale, panels=panels)
         except InputError as e:   # e.g. grayscale footage: say which file
             raise InputError(e.what, path=src.describe(index), camera=name, frame=index, fix=e.fix) from e
 
@@ -125,14 +128,15 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
             done += 1
             finish(done)
     results = flag_inconsistent(results)
-    return _write(take, name, D, tb, results, t_start)
+    return _write(take, name, D, tb, results, t_start, panels)
 
 
 def _fmt(v, digits: int) -> str:
     return "" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement], t_start: float) -> dict:
+def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement], t_start: float,
+           panels=DEFAULT_PANELS) -> dict:
     out = take.paths.tracks
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -147,8 +151,8 @@ def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement]
     n_ok = counts.get(OK, 0)
     notes = []
     if n_ok < 0.5 * len(results):
-        notes.append(f"only {n_ok} of {len(results)} frame sets were measured: check that the canopy's red and green "
-                     "panels are in view, and the statuses in the track")
+        notes.append(f"only {n_ok} of {len(results)} frame sets were measured: check that the canopy's {panels[0]} and "
+                     f"{panels[1]} panels are in view (other colours: --panels), and the statuses in the track")
     seconds = time.time() - t_start
     summary = {
         "target": "canopy-relative", "status": "done", "take": str(take.root), "camera": name,
@@ -157,7 +161,9 @@ def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement]
         "frame_sets": len(results), "frames_ok": n_ok, "counts": dict(sorted(counts.items())),
         "flagged": {str(k): f"{m.status}: {m.detail}" if m.detail else m.status for k, m in flagged[:MAX_LISTED]},
         "flagged_not_listed": max(len(flagged) - MAX_LISTED, 0),
-        "twist_convention": "degrees in (-180, 180]: 0 with the red panel along camera +x, positive toward camera +y",
+        "panels": list(panels),
+        "twist_convention": f"degrees in (-180, 180]: 0 with the {panels[0]} panel along camera +x from the "
+                            f"{panels[1]} one, positive toward camera +y",
         "notes": notes, "seconds": seconds, "seconds_per_frame": seconds / max(len(results), 1),
     }
     truth = compare_with_truth(take, name, tb, results)
@@ -216,12 +222,13 @@ class Config(JobOptions):
     what = "canopy-relative"
     camera: str | None = None
     trailing_distance_m: float | None = None
+    panels: tuple = DEFAULT_PANELS      # the two panel colours (names or hues in degrees)
 
 
 def run(take: Take, config: Config | None = None, progress=None) -> dict:
     config = config or Config()
     return run_canopy_relative(take, camera=config.camera, trailing_distance_m=config.trailing_distance_m,
-                               progress=progress)
+                               panels=config.panels, progress=progress)
 
 
 @dataclass
