@@ -129,42 +129,49 @@ class _Frames:
                 {n: why if why.startswith("unreadable") else _status_text(why) for n, why in missing.items()})
 
 
-def _acquire(rig: Rig, images: dict, radii: dict | None, hints: dict, gate_px: float) -> dict:
-    """Per camera (uv, radius) of the vent at one frame set: candidates in each image, the
-    combination of two or more views that triangulates within the gate with the most views
-    and the highest total score. {} when no such combination exists."""
-    cands = {}
-    for cam in rig:
-        img = images.get(cam.name)
-        if img is None:
-            continue
-        r_list = None if radii is None else list(radii[cam.name] * np.array([0.85, 1.0, 1.15]))
-        if cam.name in hints:
-            found = vt.acquire_near(img, hints[cam.name], r_list)
-        else:
-            found = vt.acquire(img, r_list)
-        cands[cam.name] = found[:5]
+def _acquire(rig: Rig, images: dict, radii: dict | None, hints: dict, gate_px: float,
+             polarities=(1.0, -1.0)) -> tuple[dict, float]:
+    """Per camera (uv, radius) of the vent at one frame set, and its polarity (+1: a bright
+    hole in darker fabric, -1: a dark hole in brighter fabric): candidates of both polarities
+    in each image, the combination of two or more views of one polarity that triangulates
+    within the gate with the most views and the highest total score. ({}, 0) when none does."""
+    best, best_key, best_sign = {}, None, 0.0
     names = [c.name for c in rig]
-    options = [[None] + cands.get(n, []) for n in names]
-    best, best_key = {}, None
-    for combo in itertools.product(*options):
-        views = [i for i, p in enumerate(combo) if p is not None]
-        if len(views) < 2:
-            continue
-        rs = [combo[i].radius for i in views]
-        if max(rs) > 1.25 * min(rs):
-            continue
-        uv = np.full((1, len(names), 2), np.nan)
-        for i in views:
-            uv[0, i] = combo[i].uv
-        tri = triangulate_track(rig, uv, max_reproj_px=gate_px)
-        if tri.status[0] != OK or tri.n_views[0] < len(views):
-            continue
-        key = (len(views), sum(combo[i].score for i in views))
-        if best_key is None or key > best_key:
-            best_key = key
-            best = {names[i]: (combo[i].uv, combo[i].radius) for i in views}
-    return best
+    for sign in polarities:
+        cands = {}
+        for cam in rig:
+            img = images.get(cam.name)
+            if img is None:
+                continue
+            r_list = None if radii is None else list(radii[cam.name] * np.array([0.85, 1.0, 1.15]))
+            signed = img if sign > 0 else -img
+            if cam.name in hints:
+                found = vt.acquire_near(signed, hints[cam.name], r_list)
+                # a click wins over any candidate farther than the vent's own radius from it
+                near = [p for p in found if np.hypot(*(p.uv - np.asarray(hints[cam.name], float))) <= p.radius]
+                found = near or found
+            else:
+                found = vt.acquire(signed, r_list)
+            cands[cam.name] = found[:5]
+        options = [[None] + cands.get(n, []) for n in names]
+        for combo in itertools.product(*options):
+            views = [i for i, p in enumerate(combo) if p is not None]
+            if len(views) < 2:
+                continue
+            rs = [combo[i].radius for i in views]
+            if max(rs) > 1.25 * min(rs):
+                continue
+            uv = np.full((1, len(names), 2), np.nan)
+            for i in views:
+                uv[0, i] = combo[i].uv
+            tri = triangulate_track(rig, uv, max_reproj_px=gate_px)
+            if tri.status[0] != OK or tri.n_views[0] < len(views):
+                continue
+            key = (len(views), sum(combo[i].score for i in views))
+            if best_key is None or key > best_key:
+                best_key, best_sign = key, sign
+                best = {names[i]: (combo[i].uv, combo[i].radius) for i in views}
+    return best, best_sign
 
 
 def _extrapolate(history: list[tuple[int, np.ndarray]], k: int) -> np.ndarray | None:
@@ -220,8 +227,9 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         start_k, acquired = None, {}
         for k in tries:
             images, _ = frames.read(k)
-            acquired = _acquire(rig, images, radii, {n_: config.hints[n_] for n_ in config.hints if k == tries[0]},
-                                config.max_reproj_px)
+            acquired, polarity = _acquire(rig, images, radii,
+                                          {n_: config.hints[n_] for n_ in config.hints if k == tries[0]},
+                                          config.max_reproj_px)
             if acquired:
                 start_k = k
                 break
@@ -243,7 +251,7 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         def measure(name, img, centre, half):
             if img is None or centre is None or not np.all(np.isfinite(centre)):
                 return None
-            return vt.measure(img, centre, radius_used[name], int(half))
+            return vt.measure(img if polarity > 0 else -img, centre, radius_used[name], int(half))
 
         def track(order: list[int], seed: dict, seed_k: int):
             history: list[tuple[int, np.ndarray]] = []
@@ -305,7 +313,8 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
                         if tri.used[0, c]:
                             last2d[name] = remember(last2d[name], k, uv[k, c].copy())
                 elif abs(k - lost_since) >= config.reacquire_after:
-                    again = _acquire(rig, images, {m: radius_used[m] for m in names}, {}, config.max_reproj_px)
+                    again, _ = _acquire(rig, images, {m: radius_used[m] for m in names}, {}, config.max_reproj_px,
+                                        polarities=(polarity,))
                     if again:
                         for name, (p, _) in again.items():
                             last2d[name] = [(k, np.asarray(p, float))]
@@ -318,11 +327,12 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         if start_k > 0:     # backward from the start, seeded by the same acquisition
             track(list(range(start_k - 1, -1, -1)), acquired, start_k)
     return _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
-                  notes, t_start)
+                  notes, t_start, polarity=polarity)
 
 
 def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig, rig_file: str, flat_field: bool,
-           radius_used: dict, start_k, notes: list, t_start: float, failed: bool = False) -> dict:
+           radius_used: dict, start_k, notes: list, t_start: float, failed: bool = False,
+           polarity: float = 0.0) -> dict:
     names = take.camera_names
     tri = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
     R_rig, origin = rig.rig_frame()
@@ -365,6 +375,7 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
         "frames_rejected_fraction": float(1 - ok.sum() / max(tb.n_sets, 1)),
         "views_rejected_fraction": _view_rejection(tri, reason),
         "counts": counts, "template_radius_px": {k: float(v) for k, v in radius_used.items()},
+        "vent_polarity": {1.0: "bright", -1.0: "dark"}.get(float(polarity)),   # the hole against the fabric
         "median_score": {n: float(np.nanmedian(score[:, c])) if np.isfinite(score[:, c]).any() else None
                          for c, n in enumerate(names)},
         "median_reproj_px": float(np.nanmedian(tri.reproj_px)) if ok.any() else None,

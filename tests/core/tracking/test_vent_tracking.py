@@ -253,3 +253,28 @@ def test_hint_and_size_from_the_lenses(lined_take):
     click = (first.uv[k] + [4.0, -3.0]).tolist()
     s = run_tracking(load_take(lined_take), start=k, config=TrackConfig(rig=_true_rig(lined_take), hints={"cam1": click}))
     assert s["start_frame"] == k and s["frames_ok"] >= 34
+
+
+def test_a_dark_vent_in_bright_fabric_is_found_and_tracked_as_well(clear_take, tmp_path):
+    # the same take with every frame negated (a stratospheric sky: bright fabric, dark hole):
+    # acquisition finds the hole's polarity from the image, and the track is the bright one's
+    dark = tmp_path / "dark"
+    shutil.copytree(clear_take, dark)
+    take = load_take(dark)
+    n_images = 0
+    for name in take.camera_names:
+        for f in sorted(take.sources[name].path.iterdir()):
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                continue
+            full = int(take.sources[name].full_scale)
+            cv2.imwrite(str(f), (full - np.minimum(img, full)).astype(img.dtype))
+            n_images += 1
+    assert n_images >= 10 * len(take.camera_names)      # 12 frame sets, a few frames dropped
+    bright = run_tracking(load_take(clear_take), config=TrackConfig(rig=_true_rig(clear_take)))
+    s = run_tracking(load_take(dark), config=TrackConfig(rig=_true_rig(dark)))
+    assert bright["vent_polarity"] == "bright" and s["vent_polarity"] == "dark"
+    assert s["frames_ok"] == s["frame_sets"]
+    a, b = read_track_csv(dark / "analysis" / "tracks" / "vent.csv"), \
+        read_track_csv(clear_take / "analysis" / "tracks" / "vent.csv")
+    assert np.nanmax(np.linalg.norm(a.xyz - b.xyz, axis=1)) < 0.05
