@@ -27,9 +27,11 @@ class LiveClouds:
         now = time.perf_counter()
         if now < self.next_check:
             return False
-        self.next_check = now + self.LIVE_PERIOD_S
         n = len(finished_frames(self.clouds_dir)) if self.clouds_dir.is_dir() else 0
-        if n == 0 or n == self.shown:
+        if n == 0:          # nothing yet: a directory listing per tick, so the first frame shows at once
+            return False
+        self.next_check = now + self.LIVE_PERIOD_S
+        if n == self.shown:
             return False
         try:
             import_take_clouds(self.take_root, scene=context.scene)

@@ -178,7 +178,11 @@ def reconstruct_then_cancel():
 
     def wait():
         done = len(finished_frames())
-        if not watch["pressed"] and done >= CANCEL_AFTER_FRAMES:
+        live = __import__("chutescope.addon.live_clouds", fromlist=["LiveClouds"]).LiveClouds.last
+        shown = live is not None and live.shown is not None
+        # Esc once enough frames are done and the live display has shown some (it checks the
+        # disk every LIVE_PERIOD_S: frames may land between two checks)
+        if not watch["pressed"] and done >= CANCEL_AFTER_FRAMES and (shown or state.status != "running"):
             if watch["live"] is None:          # the clouds shown while the job runs
                 watch["live"] = clouds_in_scene()
                 screenshot("reconstruct_running.png")
