@@ -28,7 +28,8 @@ def _cmd_track_system(args) -> int:
     from ...core.footage.take import load_take
 
     config = {"middle": args.start, "max_reproj_px": args.max_reproj_px or 3.0,
-              "smooth_window_s": args.smooth_window or 1.0, "outlier_filter": not args.no_outlier_filter}
+              "smooth_window_s": args.smooth_window or 1.0, "outlier_filter": not args.no_outlier_filter,
+              "body_contrast": args.body_contrast, "scoring": {"canopy_centre": args.canopy_centre}}
     with ConsoleProgress("score cameras", unit="frame") as progress:
         s = run_job("track-system", load_take(args.take), config, progress)
     for body, b in s["bodies"].items():
@@ -158,6 +159,13 @@ def add_parser(sub) -> None:
                           "or hues in degrees); the twist is the direction from SECOND to FIRST (default red,green)")
     trk.add_argument("--no-outlier-filter", action="store_true",
                      help="canopy,payload: keep the pixel histories' outliers")
+    trk.add_argument("--body-contrast", choices=("sky", "dark"), default="sky",
+                     help="canopy,payload: sky (default): bodies are what differs from a fitted sky in colour or "
+                          "brightness (white and coloured gores alike); dark: bodies darker than the sky (the paper's)")
+    trk.add_argument("--canopy-centre", choices=("darkest-spot", "silhouette"), default="darkest-spot",
+                     help="canopy,payload: the canopy's centre: darkest-spot (default, the paper's tracker) or "
+                          "silhouette (the filled outline's centroid: for striped canopies, whose darkest spot "
+                          "lies on the darker stripes)")
     trk.add_argument("--vent-radius-px", type=float, help="template radius in pixels (default: found by search)")
     trk.add_argument("--vent-diameter", type=float, help="vent diameter, metres (with --range: radius from the lenses)")
     trk.add_argument("--range", type=float, help="distance to the vent, metres (with --vent-diameter)")

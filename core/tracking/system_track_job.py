@@ -25,8 +25,9 @@ import json
 import math
 import threading
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,7 @@ from .track_triangulation import OK, frame_status_text
 from .trajectory import robust_local_fit
 from .tspi import position_sigma_m, triangulate_bearings
 from . import two_object_scoring as tos
+from .sky_model import sky_contrast_gray
 
 BODIES = ("canopy", "payload")
 GOOD_2D = ("ok", "redetected")
@@ -50,22 +52,34 @@ NO_FRAME = "no frame"
 class SystemTrackConfig:
     middle: int | None = None                 # frame set to start from; None: the middle one
     max_reproj_px: float = 3.0                # a view missing its triangulated point by more is dropped
+    canopy_gate_fraction: float = 0.1         # ... for the canopy at least this fraction of the canopy-payload
+                                              # distance in the image: an extended body's centre (silhouette or
+                                              # darkest spot) moves with the view by a share of its size
     smooth_window_s: float = 1.0              # x_smooth..: robust local cubic over this window
     outlier_filter: bool = True
+    body_contrast: str = "sky"                # sky: bodies as their difference from a fitted sky (colour and
+                                              # brightness, core.tracking.sky_model); dark: the gray frame as
+                                              # it is (the paper's: bodies darker than the sky)
     scoring: dict = field(default_factory=dict)   # core.tracking.two_object_scoring.ScoringConfig options
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "SystemTrackConfig":
         d = check_option_keys(cls, d, "tracking")
+        if d.get("body_contrast", "sky") not in BODY_CONTRASTS:
+            raise InputError(f"body_contrast {d['body_contrast']!r} is not one of {', '.join(BODY_CONTRASTS)}",
+                             fix="sky: bodies differ from the sky in colour or brightness; dark: darker than it")
         return cls(**d)
 
 
 Config = SystemTrackConfig
+BODY_CONTRASTS = ("sky", "dark")
 
 
-def _gray_reader(take: Take, name: str):
-    """(read_gray, unreadable): read_gray(k) for frame set k of camera `name` gives 8-bit gray,
-    None where it has no frame or the frame cannot be read (then unreadable[k] says why)."""
+def _gray_reader(take: Take, name: str, body_contrast: str = "sky"):
+    """(read_gray, unreadable): read_gray(k) for frame set k of camera `name` gives the 8-bit
+    image the scoring works on (body_contrast "dark": the gray frame; "sky": its difference
+    from the fitted sky, sky_model.sky_contrast_gray), None where it has no frame or the frame
+    cannot be read (then unreadable[k] says why)."""
     import cv2
 
     row = take.time_base.camera_row(name)
@@ -81,12 +95,14 @@ def _gray_reader(take: Take, name: str):
         except Exception as exc:   # a corrupt frame is one missing frame, not the end of the run
             unreadable[k] = f"{type(exc).__name__}: {exc}"
             return None
-        if img.ndim == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         if img.dtype != np.uint8:
             full = float((1 << take.camera(name).bit_depth) - 1) if take.camera(name).bit_depth else \
                 float(np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 1.0)
             img = np.clip(img.astype(np.float32) * (255.0 / full), 0, 255).astype(np.uint8)
+        if body_contrast == "sky":
+            return sky_contrast_gray(img)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         return img
     return read, unreadable
 
@@ -95,6 +111,8 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
     n = take.time_base.n_sets
     names = take.camera_names
     middle = n // 2 if config.middle is None else int(config.middle)
+    if config.body_contrast == "sky" and "segment_by" not in config.scoring:
+        scoring = replace(scoring, segment_by="difference")   # the sky is level: a threshold finds the bodies
     if not 0 <= middle < n:
         raise InputError(f"start frame set {middle} is outside 0..{n - 1}", fix="give --start within the take")
     done = {"n": 0}
@@ -102,7 +120,7 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
     lock = threading.Lock()
 
     def one(name):
-        raw_read, unreadable = _gray_reader(take, name)
+        raw_read, unreadable = _gray_reader(take, name, config.body_contrast)
 
         def read(k):
             # progress per frame read (a Blender job's Esc raises in here: it stops within a frame)
@@ -120,9 +138,38 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
         return dict(pool.map(one, names))
 
 
-def _flag_outliers(times: np.ndarray, track, body: str) -> tuple[np.ndarray, list[str]]:
-    """The body's pixel history with the filter's outliers set to NaN and marked "outlier"
-    (tested on the history itself and on its difference to the other body's)."""
+def _image_distance_px(scored: dict, names: list[str]) -> np.ndarray:
+    """(n,) per frame set the median over the cameras of the canopy-payload distance in the
+    image, px (0 where no camera has both)."""
+    d = np.stack([np.linalg.norm(scored[n].canopy_uv - scored[n].payload_uv, axis=1) for n in names], axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)    # frame sets where no camera has both
+        return np.nan_to_num(np.nanmedian(d, axis=1), nan=0.0)
+
+
+def _steadied(cameras: list, name: str, uv: np.ndarray) -> np.ndarray:
+    """A ground camera's pixel history as one fixed pointing would have seen it: each frame's
+    pixel turned into its ray through that frame's pointed camera and projected through the
+    camera's first pointing. A gimbal's lag and jitter move both bodies in the image together
+    and would read as outliers; the bodies' own motion stays. The calibrated camera for every
+    frame of a static camera (then nothing changes)."""
+    cams = [rig.get(name) if rig else None for rig in cameras]
+    ref = next((c for c in cams if c is not None), None)
+    out = np.full_like(uv, np.nan)
+    if ref is None:
+        return out
+    for k, cam in enumerate(cams):
+        if cam is not None and np.all(np.isfinite(uv[k])):
+            ray = cam.unproject(uv[k][None])[0]
+            out[k] = ref.project((cam.center + 1e6 * ray)[None])[0]
+    return out
+
+
+def _flag_outliers(times: np.ndarray, track, body: str, cameras: list, name: str) -> tuple[np.ndarray, list[str]]:
+    """The body's pixel history with the filter's outliers set to NaN and marked "outlier":
+    those that the filter (on the history and on its difference to the other body's) finds
+    both in the pixel history and in the history as a fixed pointing would have seen it
+    (_steadied)."""
     other = "payload" if body == "canopy" else "canopy"
     uv = getattr(track, f"{body}_uv").copy()
     partner = getattr(track, f"{other}_uv").copy()
@@ -131,7 +178,12 @@ def _flag_outliers(times: np.ndarray, track, body: str) -> tuple[np.ndarray, lis
     partner_good = np.array([s in GOOD_2D for s in getattr(track, f"{other}_status")])
     partner[~partner_good] = np.nan
     if good.sum() >= 8:
-        mask = np.asarray(tos.filter_outliers(times, np.where(good[:, None], uv, np.nan), partner_uv=partner), bool)
+        seen = np.where(good[:, None], uv, np.nan)
+        # an outlier in both histories: the gimbal's own jitter moves the pixel history alone,
+        # its encoder noise the steadied one alone, a tracking slip both
+        mask = np.asarray(tos.filter_outliers(times, seen, partner_uv=partner), bool) & \
+            np.asarray(tos.filter_outliers(times, _steadied(cameras, name, seen),
+                                           partner_uv=_steadied(cameras, name, partner)), bool)
         for i in np.flatnonzero(mask & good):
             status[i] = OUTLIER
             uv[i] = np.nan
@@ -162,7 +214,7 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
         vstat = np.empty((n, V), object)
         tracks2d = []
         for v, name in enumerate(names):
-            body_uv, status = _flag_outliers(times, scored[name], body) if config.outlier_filter else \
+            body_uv, status = _flag_outliers(times, scored[name], body, cameras, name) if config.outlier_filter else \
                 (getattr(scored[name], f"{body}_uv"), list(getattr(scored[name], f"{body}_status")))
             for k in range(n):
                 s = status[k]
@@ -172,7 +224,9 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
                 else:
                     vstat[k, v] = s
             tracks2d.append((name, status, body_uv))
-        tri = triangulate_bearings(cameras, names, uv, max_reproj_px=config.max_reproj_px, view_status=vstat)
+        gate = config.max_reproj_px if body != "canopy" else \
+            np.maximum(config.max_reproj_px, config.canopy_gate_fraction * _image_distance_px(scored, names))
+        tri = triangulate_bearings(cameras, names, uv, max_reproj_px=gate, view_status=vstat)
         sigma_px = _pooled_residual_px(tri)
         sigma = position_sigma_m(cameras, names, tri, sigma_px=sigma_px) if math.isfinite(sigma_px) else \
             np.full((n, 3), np.nan)

@@ -25,12 +25,15 @@ from .track_triangulation import OK, TrackTriangulation, triangulate_track
 NO_POINTING = "no gimbal angles"
 
 
-def triangulate_bearings(cameras: Sequence[PointedRig], names: list[str], uv: np.ndarray, *, max_reproj_px: float = 3.0,
+def triangulate_bearings(cameras: Sequence[PointedRig], names: list[str], uv: np.ndarray, *,
+                         max_reproj_px: float | np.ndarray = 3.0,
                          view_status: np.ndarray | None = None) -> TrackTriangulation:
     """cameras[k]: frame set k's PointedRig (take.pointed_cameras(k)); uv (n, V, 2)
-    pixels as measured, NaN where no observation; view_status (n, V) reasons given upstream."""
+    pixels as measured, NaN where no observation; view_status (n, V) reasons given upstream;
+    max_reproj_px one gate or one per frame set."""
     uv = np.asarray(uv, float)
     n, V = uv.shape[:2]
+    gate = np.broadcast_to(np.asarray(max_reproj_px, float), (n,))
     given = np.empty((n, V), object)
     given[:] = OK
     if view_status is not None:
@@ -48,7 +51,7 @@ def triangulate_bearings(cameras: Sequence[PointedRig], names: list[str], uv: np
                 if row_status[0, v] == OK:
                     row_status[0, v] = NO_POINTING
             cams.append(cam)
-        parts.append(triangulate_track(Rig(cams), row_uv, max_reproj_px=max_reproj_px, view_status=row_status))
+        parts.append(triangulate_track(Rig(cams), row_uv, max_reproj_px=float(gate[k]), view_status=row_status))
     return TrackTriangulation(
         xyz=np.vstack([p.xyz for p in parts]) if parts else np.zeros((0, 3)),
         reproj_px=np.concatenate([p.reproj_px for p in parts]) if parts else np.zeros(0),

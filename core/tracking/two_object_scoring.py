@@ -80,6 +80,10 @@ class ScoringConfig:
     close_px: int = 5                    # closing of the edge map before filling
     open_px: int = 5                     # opening of the filled bodies: cuts risers thinner than this
     hole_contrast: float = 8.0           # an enclosed region is filled when this much darker than around it
+    segment_by: str = "edges"            # edges: the paper's Canny ladder; difference: a threshold on a frame
+                                         # whose sky is level (core.tracking.sky_model), noise_sigmas of its noise
+    noise_sigmas: float = 5.0            # difference: bodies differ from the sky by this many robust sigmas ...
+    min_difference: float = 8.0          # ... and at least this many grey levels
     # classification
     size_ratio: tuple = (1 / 20, 1 / 4)  # payload area / canopy area
     require_below: bool = True           # payload below the canopy in the image (v larger)
@@ -94,6 +98,9 @@ class ScoringConfig:
     level_fraction: float = 0.5          # body kept above this fraction of the peak; 0: the paper's plain inversion
     open_grid_px: int = 5                # widest grey opening of the 40 x 40 window (risers); 0: none
     refine_passes: int = 1               # re-centred windows after the first measurement
+    canopy_centre: str = "darkest-spot"  # darkest-spot: the paper's tracker; silhouette: the centroid of the
+                                         # canopy's outline filled, found around the tracked spot (a striped
+                                         # canopy's darkest spot lies on its darkest stripes)
     # re-detection triggers and recovery
     edge_fraction: float = 0.25          # peak within this fraction of the half window of its edge
     max_jump: float = 0.25               # move from the previous centre, fraction of the distance ...
@@ -113,6 +120,12 @@ class ScoringConfig:
             d["size_ratio"] = (float(ratio[0]), float(ratio[1]))
         if int(d.get("search_every", 1)) < 1:
             raise InputError("search_every must be at least 1", fix="give 1 to search every frame")
+        if d.get("canopy_centre", "darkest-spot") not in CANOPY_CENTRES:
+            raise InputError(f"canopy_centre {d['canopy_centre']!r} is not one of {', '.join(CANOPY_CENTRES)}",
+                             fix="darkest-spot: the paper's tracker; silhouette: the filled outline's centroid")
+        if d.get("segment_by", "edges") not in SEGMENT_BY:
+            raise InputError(f"segment_by {d['segment_by']!r} is not one of {', '.join(SEGMENT_BY)}",
+                             fix="edges: the Canny ladder on the gray frame; difference: a frame whose sky is level")
         return cls(**d)
 
     def segmentation(self) -> dict:
@@ -124,7 +137,9 @@ class ScoringConfig:
 
 _SEGMENTATION = ("min_area_px", "max_area_fraction", "reject_border", "blur_sigma", "canny_high_max",
                  "canny_high_min", "noise_floor", "canny_low_ratio", "sensitivity_steps", "close_px", "open_px",
-                 "hole_contrast")
+                 "hole_contrast", "segment_by", "noise_sigmas", "min_difference")
+SEGMENT_BY = ("edges", "difference")
+CANOPY_CENTRES = ("darkest-spot", "silhouette")
 _SPOT = ("filter_passes", "filter_ksize", "fit_px", "level_fraction", "open_grid_px", "min_window_px")
 
 
@@ -174,16 +189,22 @@ def segment_bodies(gray: np.ndarray, *, min_area_px: float = ScoringConfig.min_a
                    canny_low_ratio: float = ScoringConfig.canny_low_ratio,
                    sensitivity_steps: int = ScoringConfig.sensitivity_steps,
                    close_px: int = ScoringConfig.close_px, open_px: int = ScoringConfig.open_px,
-                   hole_contrast: float = ScoringConfig.hole_contrast) -> tuple[list[SegmentedBody], float]:
+                   hole_contrast: float = ScoringConfig.hole_contrast, segment_by: str = ScoringConfig.segment_by,
+                   noise_sigmas: float = ScoringConfig.noise_sigmas,
+                   min_difference: float = ScoringConfig.min_difference) -> tuple[list[SegmentedBody], float]:
     """The large bodies of an 8-bit gray frame, largest first, at the first sensitivity that
     gives at least two, and that sensitivity s in [0, 1] (Canny high threshold
     canny_high_max * (canny_high_min / canny_high_max) ** s). When none gives two: the
     bodies of the first sensitivity that gave one, or none and the highest sensitivity
-    tried; NaN when none was tried (the frame's noise floor lies above every threshold)."""
+    tried; NaN when none was tried (the frame's noise floor lies above every threshold).
+    segment_by "difference": the bodies of a frame whose sky is level (see _by_difference)."""
     import cv2
 
     gray = _as_gray_u8(gray)
     H, W = gray.shape
+    if segment_by == "difference":
+        return _by_difference(gray, min_area_px, max_area_fraction * H * W, reject_border, close_px, open_px,
+                              hole_contrast, noise_sigmas, min_difference), 1.0
     blurred = cv2.GaussianBlur(gray, (0, 0), blur_sigma) if blur_sigma > 0 else gray
     dx = cv2.Sobel(blurred, cv2.CV_16S, 1, 0)
     dy = cv2.Sobel(blurred, cv2.CV_16S, 0, 1)
@@ -214,6 +235,27 @@ def segment_bodies(gray: np.ndarray, *, min_area_px: float = ScoringConfig.min_a
         if len(bodies) >= 2:
             break
     return best, (best_s if best else last_s)
+
+
+def _by_difference(gray: np.ndarray, min_area: float, max_area: float, reject_border: bool, close_px: int,
+                   open_px: int, hole_contrast: float, noise_sigmas: float, min_difference: float) -> list[SegmentedBody]:
+    """The large bodies of a frame whose sky is level at its brightest (sky_model.sky_contrast_gray):
+    the pixels darker than the sky's level by noise_sigmas robust sigmas of the frame (the sky
+    dominates it) and at least min_difference, opened (the risers cut off), closed (stripes of
+    one canopy join), enclosed regions filled where darker than around them (not the sky framed
+    by the risers)."""
+    import cv2
+
+    d = float(np.median(gray)) - gray.astype(np.float32)
+    sigma = 1.4826 * float(np.median(np.abs(d)))
+    mask = ((d > max(noise_sigmas * sigma, min_difference)) * 255).astype(np.uint8)
+    # opened first: closed, the risers converging at the confluence would fill into a third body
+    if open_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px,) * 2))
+    if close_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px,) * 2))
+    filled = _fill_dark_holes(mask, gray, min_area, hole_contrast)
+    return _large_bodies(filled, min_area, max_area, reject_border)
 
 
 def _fill_dark_holes(edges: np.ndarray, gray: np.ndarray, min_area: float, hole_contrast: float) -> np.ndarray:
@@ -369,6 +411,40 @@ def darkest_spot(gray: np.ndarray, centre_uv, window_px: float, *, grid_px: int 
     return uv, SpotQuality(contrast, float(max(margin, 0.0)), padded, side)
 
 
+def silhouette_centroid(gray: np.ndarray, centre_uv, window_px: float, cfg: ScoringConfig) -> np.ndarray:
+    """The centroid (u, v) of the body at `centre_uv` in a window of side window_px: the pixels
+    darker than the sky (the window border's median) by cfg.noise_sigmas robust sigmas of the
+    border and at least cfg.min_difference, closed, their holes filled, opened (the risers
+    cut off); the piece holding the centre, else the largest. NaN when nothing is there."""
+    import cv2
+
+    H, W = gray.shape
+    half = max(int(math.ceil(window_px / 2)), cfg.min_window_px // 2)
+    cx, cy = int(round(centre_uv[0])), int(round(centre_uv[1]))
+    x0, y0, x1, y1 = max(cx - half, 0), max(cy - half, 0), min(cx + half + 1, W), min(cy + half + 1, H)
+    crop = gray[y0:y1, x0:x1].astype(np.float32)
+    if crop.shape[0] < 5 or crop.shape[1] < 5:
+        return np.full(2, np.nan)
+    border = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])
+    sky = float(np.median(border))
+    sigma = 1.4826 * float(np.median(np.abs(border - sky)))
+    mask = ((sky - crop) > max(cfg.noise_sigmas * sigma, cfg.min_difference)).astype(np.uint8)
+    if cfg.close_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.close_px,) * 2))
+    outer = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), np.uint8)
+    outer[1:-1, 1:-1] = mask
+    cv2.floodFill(outer, None, (0, 0), 2)                   # what the border reaches is outside
+    mask = (outer[1:-1, 1:-1] != 2).astype(np.uint8)
+    if cfg.open_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_px,) * 2))
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return np.full(2, np.nan)
+    at = labels[min(max(cy - y0, 0), mask.shape[0] - 1), min(max(cx - x0, 0), mask.shape[1] - 1)]
+    pick = at if at > 0 else 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return np.array([centroids[pick][0] + x0, centroids[pick][1] + y0], float)
+
+
 def _level(grid: np.ndarray, level_fraction: float, open_grid_px: int) -> np.ndarray:
     """The inverted, median-subtracted window reduced to the body at its peak: a grey opening
     (the widest of open_grid_px, ..., 3 that keeps the peak) removes ridges thinner than
@@ -516,14 +592,17 @@ class _Scorer:
                 raise InputError(e.what, frame=k, fix=e.fix) from None
         return self._held[1]
 
-    def measure(self, img, centre, window_px):
-        """Darkest spot at `centre`, then re-centred refine_passes times: (first, final)."""
+    def measure(self, img, centre, window_px, name: str = "payload"):
+        """Darkest spot at `centre`, then re-centred refine_passes times: (first, final); the
+        canopy's final position its silhouette's centroid where cfg.canopy_centre says so."""
         first = darkest_spot(img, centre, window_px, **self.cfg.spot())
         uv, q = first
         for _ in range(self.cfg.refine_passes):
             if not np.all(np.isfinite(uv)):
                 break
             uv, q = darkest_spot(img, uv, window_px, **self.cfg.spot())
+        if name == "canopy" and self.cfg.canopy_centre == "silhouette" and np.all(np.isfinite(uv)):
+            uv = silhouette_centroid(img, uv, window_px, self.cfg)
         return first, (uv, q)
 
     def record(self, pos: int, name: str, status: str, uv=None, quality: SpotQuality | None = None):
@@ -555,7 +634,7 @@ class _Scorer:
             distance = float(np.linalg.norm(canopy.centroid - payload.centroid))
             found = {}
             for name, body in (("canopy", canopy), ("payload", payload)):
-                _, (uv, q) = self.measure(img, body.centroid, self.window(name, distance))
+                _, (uv, q) = self.measure(img, body.centroid, self.window(name, distance), name)
                 if not (np.all(np.isfinite(uv)) and q.contrast >= cfg.min_contrast):
                     status = FADED
                     break
@@ -587,7 +666,7 @@ class _Scorer:
                 if prev is None:
                     failed.append(name)
                     continue
-                (_, first), (uv, q) = self.measure(img, prev, self.window(name, d))
+                (_, first), (uv, q) = self.measure(img, prev, self.window(name, d), name)
                 if (np.all(np.isfinite(uv)) and q.contrast >= cfg.min_contrast
                         and first.edge_margin >= cfg.edge_fraction
                         and np.linalg.norm(uv - prev) <= max(cfg.max_jump * d, cfg.max_jump_px)):
