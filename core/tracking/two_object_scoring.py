@@ -33,7 +33,9 @@ in, pixel positions and statuses out; nothing here knows about takes, gimbals or
 5. filter_outliers: a Hampel filter (+- k scaled MADs about a local robust line) on each
    coordinate and on the canopy-payload difference; the caller flags, nothing is dropped.
 
-Bodies are dark on a brighter sky. Pixel coordinates follow OpenCV: pixel centres at
+Bodies are dark on a brighter sky: the take-level job hands in the frame's difference from a
+fitted sky (core.tracking.sky_model), where any body is, whatever its colour or brightness,
+and segments it by a threshold (segment_by "difference"). Pixel coordinates follow OpenCV: pixel centres at
 integers, u right, v down.
 """
 from __future__ import annotations
