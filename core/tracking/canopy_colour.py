@@ -15,7 +15,9 @@ Per frame and per colour, one function per step:
 3. threshold at half;
 4. erode/dilate (an opening of growing size) until a single isolated body remains, the
    largest concentration of the colour; the body is then the thresholded component that
-   holds it (the opening only chooses it). Other sizeable pieces near it are counted;
+   holds it (the opening only chooses it). Other sizeable pieces near it are counted; pieces
+   whose convex hull adds at most REJOIN_MAX_GAP of their area are one panel cut by a riser
+   (rejoined: the hull is the body, the gap's pixels fully covered);
 5. centroid and second central moments of the body from the grayscale's sub-pixel coverage
    (anti-aliased edges weigh what they cover), each pixel at its undistorted normalized
    coordinates and weighted by its area there, so that the wide-angle lens's distortion
@@ -35,7 +37,7 @@ A frame that cannot be measured is flagged and its values left empty, never gues
 "glare" (washed-out pixels, every channel clipped, on a panel or along more than
 GLARE_TOUCH_FRACTION of its outline: there the panel's colour is lost; one clipped channel
 of a vivid panel, or clipped white fabric beside it, is not glare),
-"occluded" (a panel in pieces here; over the take, flag_inconsistent: a panel's area,
+"occluded" (a panel in pieces that do not rejoin; over the take, flag_inconsistent: a panel's area,
 elongation or own axis relative to the twist, or the panels' separation, departs from the
 neighbouring frames', all constant while the canopy keeps its distance).
 
@@ -67,6 +69,7 @@ THRESHOLD = 0.5          # of the stretched grayscale
 SEAM_PX = 2              # seams between a panel's cells up to this wide are bridged (a 3x3 closing)
 MAX_OPENINGS = 12        # erode/dilate steps before the largest body is taken as it is
 PIECE_FRACTION = 0.05    # a thresholded component this size of the body's, near it, is a piece
+REJOIN_MAX_GAP = 0.25    # pieces whose convex hull adds at most this share of their area are one panel
 SOFT_FULL = 0.85         # a pixel at 85 % of the panel's own level counts as fully covered
 SATURATED = 0.98         # of full scale: a pixel with every channel this high is washed out
 GLARE_TOUCH_FRACTION = 0.05  # washed-out pixels along this share of a panel's outline flag glare
@@ -200,6 +203,7 @@ class ColourBody:
     mask: np.ndarray
     openings: int
     pieces: int
+    pieces_mask: np.ndarray | None = None     # the body and the pieces counted, together
 
     @property
     def area_px(self) -> int:
@@ -235,21 +239,43 @@ def isolate_body(binary: np.ndarray) -> ColourBody | None:
     area = stats[keep, cv2.CC_STAT_AREA]
     x, y, w, h = stats[keep, :4]
     reach = max(w, h)
-    pieces = 1
+    counted = [keep]
     for i in range(1, n):
         if i == keep or stats[i, cv2.CC_STAT_AREA] < max(4, PIECE_FRACTION * area):
             continue
         xi, yi, wi, hi = stats[i, :4]
         if xi <= x + w + reach and xi + wi >= x - reach and yi <= y + h + reach and yi + hi >= y - reach:
-            pieces += 1
-    return ColourBody(mask, openings, pieces)
+            counted.append(i)
+    return ColourBody(mask, openings, len(counted), np.isin(labels, counted))
 
 
-def coverage_weights(gray: np.ndarray, body: ColourBody) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rejoined(body: ColourBody) -> tuple[ColourBody, np.ndarray] | None:
+    """A panel cut into pieces by a thin occluder (a riser across it), made whole again: the
+    convex hull of its pieces, when that adds at most REJOIN_MAX_GAP of their area (a strip,
+    not a missing part). With the pixels of the hull the pieces leave out, which then count
+    as fully covered. None when the pieces do not close up so."""
+    import cv2
+
+    if body.pieces < 2 or body.pieces_mask is None:
+        return None
+    ys, xs = np.nonzero(body.pieces_mask)
+    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+    filled = np.zeros(body.mask.shape, np.uint8)
+    cv2.fillConvexPoly(filled, hull, 1)
+    filled = filled.astype(bool) | body.pieces_mask
+    if filled.sum() > (1 + REJOIN_MAX_GAP) * body.pieces_mask.sum():
+        return None
+    gap = cv2.erode(filled.astype(np.uint8), _K3).astype(bool) & ~body.pieces_mask
+    return ColourBody(filled, body.openings, 1, filled), gap
+
+
+def coverage_weights(gray: np.ndarray, body: ColourBody, covered: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, weights) of the body's pixels and their 2-pixel surround: the fraction of
     each pixel the panel covers, from the grayscale between the surround's level (median of
     a ring 4-5 px out) and the panel's own (median of its interior), full from SOFT_FULL of
-    the way up (so the panel's shading does not weigh its interior unevenly)."""
+    the way up (so the panel's shading does not weigh its interior unevenly); full too on the
+    `covered` pixels (a rejoined panel's gap)."""
     import cv2
 
     rows, cols = np.nonzero(body.mask)
@@ -267,6 +293,8 @@ def coverage_weights(gray: np.ndarray, body: ColourBody) -> tuple[np.ndarray, np
     lo = float(np.median(g[ring])) if ring.any() else float(np.median(gray))
     r, c = np.nonzero(near)
     w = np.clip((g[r, c] - lo) / max(SOFT_FULL * (hi - lo), 1e-6), 0, 1)
+    if covered is not None:
+        w = np.where(covered[r + y0, c + x0], 1.0, w)
     return r + y0, c + x0, w.astype(np.float64)
 
 
@@ -283,6 +311,7 @@ class Panel:
     at_edge: bool
     contrast: float
     mask: np.ndarray | None = field(default=None, repr=False)   # the body (H, W); measure_frame drops it
+    rejoined: bool = False      # cut by a thin occluder and made whole (rejoined)
 
     @property
     def axes(self) -> tuple[float, float, float]:
@@ -331,14 +360,19 @@ def find_panel(rgb: np.ndarray, colour: str, maps: UndistortionMaps) -> Panel | 
     body = isolate_body(threshold(st.image))
     if body is None:
         return None
-    rows, cols, w = coverage_weights(gray, body)
+    whole = rejoined(body)
+    covered = None
+    if whole is not None:
+        body, covered = whole
+    rows, cols, w = coverage_weights(gray, body, covered)
     area, c, cov = weighted_moments(rows, cols, w, maps)
     if not area > 0:
         return None
     H, W = gray.shape
     br, bc = np.nonzero(body.mask)
     at_edge = bool(br.min() <= 1 or bc.min() <= 1 or br.max() >= H - 2 or bc.max() >= W - 2)
-    return Panel(colour, area, c, cov, body.area_px, body.pieces, body.openings, at_edge, st.contrast, body.mask)
+    return Panel(colour, area, c, cov, body.area_px, body.pieces, body.openings, at_edge, st.contrast, body.mask,
+                 rejoined=whole is not None)
 
 
 def washed_out_on_panels(rgb: np.ndarray, panels: list[Panel]) -> tuple[int, str]:

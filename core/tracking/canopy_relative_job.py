@@ -159,6 +159,8 @@ def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement]
         "trailing_distance_m": D,
         "files": {"track": str(out / TRACK_FILE), "summary": str(out / SUMMARY_FILE)},
         "frame_sets": len(results), "frames_ok": n_ok, "counts": dict(sorted(counts.items())),
+        "frames_rejoined": [k for k, m in enumerate(results)
+                            if m.ok and any(p is not None and p.rejoined for p in (m.red, m.green))],
         "flagged": {str(k): f"{m.status}: {m.detail}" if m.detail else m.status for k, m in flagged[:MAX_LISTED]},
         "flagged_not_listed": max(len(flagged) - MAX_LISTED, 0),
         "panels": list(panels),

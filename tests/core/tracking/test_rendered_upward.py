@@ -15,9 +15,7 @@ from chutescope.core.tracking import canopy_colour as cc
 
 RENDERED = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "rendered" / "upward_yellowwhite"
 TWIST_TARGET_DEG = 0.24      # the paper's figure
-# measured 18 of 24 (the issue asks for 20; the other six have a riser across a panel,
-# flagged occluded): this holds what is reached
-MEASURED_AT_LEAST = 18
+MEASURED_AT_LEAST = 20      # of 24: two of them with a riser across the red region (rejoined)
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +70,18 @@ def test_yellow_fabric_is_neither_panel_and_seams_do_not_split_a_panel():
     green = cc.find_panel(rgb, "green", maps)
     assert red.pieces == 1 and 590 <= red.area_px <= 610
     assert green.pieces == 1 and 190 <= green.area_px <= 210
+
+
+def test_a_panel_cut_by_a_riser_is_rejoined_with_its_centroid():
+    H, W = 80, 120
+    rgb = np.zeros((H, W, 3), np.float32) + np.array([0.45, 0.6, 0.95], np.float32)
+    rgb[20:50, 30:90] = [1.0, 0.3, 0.3]                     # a red panel, centroid (59.5, 34.5)
+    from chutescope.core.geometry.camera import Camera
+    maps = cc.undistortion_maps(Camera("c", W, H, [[100, 0, 0], [0, 100, 0], [0, 0, 1]]))
+    whole = cc.find_panel(rgb, "red", maps)
+    rgb[10:60, 55:59] = [0.1, 0.1, 0.12]                    # a dark riser 4 px wide across it
+    cut = cc.find_panel(rgb, "red", maps)
+    assert cut.rejoined and cut.pieces == 1 and not whole.rejoined
+    assert np.allclose(cut.centroid, whole.centroid, atol=2e-4)   # normalized units: 0.02 px
+    rgb[20:50, 40:80] = [0.45, 0.6, 0.95]                   # two panels far apart are not one
+    assert not cc.find_panel(rgb, "red", maps).rejoined
