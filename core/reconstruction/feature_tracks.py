@@ -46,6 +46,18 @@ def track_values(F: np.ndarray, per_view: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+def _in_triangles(u: np.ndarray, v: np.ndarray, n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The edges (u, v) that close a cycle of three matches (the paper's triplet test). With
+    four or more cameras a false match elsewhere joins true points' components into one that
+    holds two features of a camera, and the whole component would be lost; a false match rarely
+    closes a triangle. With three cameras the 2-core below is the same test."""
+    A = coo_matrix((np.ones(len(u)), (u, v)), shape=(n_nodes, n_nodes)).tocsr()
+    A = ((A + A.T) > 0).astype(np.int32)
+    common = A @ A                                     # paths of two matches between the ends
+    keep = np.asarray(common[u, v]).ravel() > 0
+    return u[keep], v[keep]
+
+
 def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int = 3) -> Tracks:
     n_cam = len(n_features)
     offsets = np.concatenate([[0], np.cumsum(n_features)]).astype(np.int64)
@@ -57,6 +69,10 @@ def build_tracks(pairs: list[PairMatches], n_features: list[int], min_views: int
     v = np.concatenate([offsets[p.j] + p.idx_j for p in pairs]).astype(np.int64)
     edge = np.unique(np.minimum(u, v) * n_nodes + np.maximum(u, v))   # one edge per matched pair of features
     u, v = edge // n_nodes, edge % n_nodes
+    if n_cam > 3:
+        u, v = _in_triangles(u, v, n_nodes)
+        if len(u) == 0:
+            return Tracks(np.zeros((0, n_cam), dtype=np.int64), rejected)
     graph = coo_matrix((np.ones(len(u)), (u, v)), shape=(n_nodes, n_nodes)).tocsr()
     _, label = connected_components(graph, directed=False)
     used = np.zeros(n_nodes, bool)

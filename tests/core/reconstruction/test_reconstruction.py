@@ -274,10 +274,25 @@ def test_inconsistent_components_of_a_larger_rig_may_leave_a_camera_out():
     feats = [_features(c.name, p) for c, p in zip(cams, xy)]
     norm = [normalized(c, f.xy) for c, f in zip(cams, feats)]
     pairs = [_pm(0, 1, [0], [0]), _pm(1, 2, [0], [0]), _pm(0, 2, [0, 1], [0, 0]), _pm(0, 3, [1], [0])]
-    comps = build_tracks(pairs, [len(f) for f in feats]).inconsistent
-    assert len(comps) == 1 and len(comps[0]) == 5
+    # with four or more cameras the matches that close no cycle of three are left out first:
+    # the wrong feature's two matches go, and the track is the cycle itself
+    built = build_tracks(pairs, [len(f) for f in feats])
+    assert built.features.tolist() == [[0, 0, 0, -1]] and not built.inconsistent
+    # the component as the graph of every match holds it: the geometry keeps the same track
+    comps = [np.array([[0, 0], [0, 1], [1, 0], [2, 0], [3, 0]])]
     kept = resolve_inconsistent(comps, pairs, feats, norm, cams, max_reproj_px=0.5)
     assert kept.tolist() == [[0, 0, 0, -1]]
+
+
+def test_matches_of_a_ring_of_cameras_that_close_no_triangle_are_left_out():
+    # a 4-camera rig: point A seen by cameras 0-2 (a closed cycle), and a false match of
+    # camera 3 joining A's feature of camera 0 to B's component (cameras 1, 3): without the
+    # triangle test the component holds two features of camera 1 and A would be lost
+    pairs = [_pm(0, 1, [0], [0]), _pm(1, 2, [0], [0]), _pm(0, 2, [0], [0]),     # A: closed
+             _pm(1, 3, [1], [0]), _pm(2, 3, [1], [0]), _pm(1, 2, [1], [1]),     # B: closed (1, 2, 3)
+             _pm(0, 3, [0], [0])]                                              # false: A's cam0 - B's cam3
+    t = build_tracks(pairs, [1, 2, 2, 1])
+    assert sorted(t.features.tolist()) == [[-1, 1, 1, 0], [0, 0, 0, -1]] and not t.inconsistent
 
 
 def test_a_match_given_twice_confirms_a_view_once():
