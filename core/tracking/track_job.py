@@ -174,6 +174,38 @@ def _acquire(rig: Rig, images: dict, radii: dict | None, hints: dict, gate_px: f
     return best, best_sign
 
 
+def write_acquisition_diagnostics(folder: Path, images: dict, radii: dict | None, frame_set: int) -> list[Path]:
+    """One picture per camera of what acquisition saw at `frame_set`: the frame (contrast
+    stretched), the five best candidates of each polarity (bright hole: green, dark hole:
+    magenta) with their radius and score, and the template of the radius searched (top left)."""
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, img in images.items():
+        lo, hi = np.percentile(img, [0.5, 99.5])
+        view = cv2.cvtColor(np.clip((img - lo) / max(hi - lo, 1e-9) * 255, 0, 255).astype(np.uint8),
+                            cv2.COLOR_GRAY2BGR)
+        r_list = None if radii is None else list(radii[name] * np.array([0.85, 1.0, 1.15]))
+        for sign, colour in ((1.0, (80, 220, 80)), (-1.0, (220, 80, 220))):
+            for rank, p in enumerate(vt.acquire(img if sign > 0 else -img, r_list)[:5]):
+                c = tuple(int(round(v)) for v in p.uv)
+                cv2.circle(view, c, max(int(round(p.radius)), 2), colour, 1, cv2.LINE_AA)
+                cv2.putText(view, f"{'B' if sign > 0 else 'D'}{rank + 1} r{p.radius:.0f} {p.score:.2f}",
+                            (c[0] + int(p.radius) + 2, c[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+        radius = radii[name] if radii is not None else 0.05 * min(img.shape)
+        tpl, _ = vt.disk_template(radius)
+        t8 = cv2.cvtColor((tpl * 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        h = min(t8.shape[0], view.shape[0] // 3, view.shape[1] // 3)
+        view[:h, :h] = cv2.resize(t8, (h, h), interpolation=cv2.INTER_AREA)
+        cv2.putText(view, f"{name} frame set {frame_set}: vent candidates (B bright, D dark hole), template r{radius:.1f}",
+                    (4, view.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        path = folder / f"{name}.png"
+        cv2.imwrite(str(path), view)
+        written.append(path)
+    return written
+
+
 def _extrapolate(history: list[tuple[int, np.ndarray]], k: int) -> np.ndarray | None:
     if not history:
         return None
@@ -234,11 +266,17 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
                 start_k = k
                 break
         if start_k is None:
+            images, _ = frames.read(tries[0])
+            pictures = write_acquisition_diagnostics(out / "vent_diagnostics", images, radii, tries[0])
             summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, {}, None,
                              notes + [f"the vent was not found at frame sets {tries[:5]}{'...' if len(tries) > 5 else ''}: "
                                       "give its size (--vent-radius-px, or --vent-diameter with --range) or a hint "
-                                      "position, or a --start frame where it is clearly visible"], t_start,
+                                      "position, or a --start frame where it is clearly visible; the candidates "
+                                      f"each camera offered at frame set {tries[0]} are drawn in "
+                                      f"{', '.join(str(p) for p in pictures)}"], t_start,
                              failed=True)
+            summary["diagnostics"] = [str(p) for p in pictures]
+            write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
             return summary
         for name, (_, r) in acquired.items():
             radius_used[name] = r
@@ -326,8 +364,16 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         track(list(range(start_k, n)), acquired, start_k)
         if start_k > 0:     # backward from the start, seeded by the same acquisition
             track(list(range(start_k - 1, -1, -1)), acquired, start_k)
-    return _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
-                  notes, t_start, polarity=polarity)
+        summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
+                         notes, t_start, polarity=polarity)
+        if summary["frames_ok"] == 0:   # what acquisition took for the vent was not one: say what it saw
+            images, _ = frames.read(start_k)
+            pictures = write_acquisition_diagnostics(out / "vent_diagnostics", images, radii, start_k)
+            summary["status"], summary["diagnostics"] = "failed", [str(p) for p in pictures]
+            summary["notes"].append(f"no frame set gave a point: the candidates each camera offered at frame set "
+                                    f"{start_k} are drawn in {', '.join(str(p) for p in pictures)}")
+            write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
+    return summary
 
 
 def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig, rig_file: str, flat_field: bool,

@@ -230,6 +230,13 @@ def test_vent_never_found_fails_cleanly(lined_take, tmp_path):
     assert code == 1
     tr = read_track_csv(dst / "analysis" / "tracks" / "vent.csv")
     assert not tr.ok.any() and np.all(np.isnan(tr.xyz))
+    # one picture per camera of what acquisition saw, named in the summary's note
+    import json
+    s = json.loads((dst / "analysis" / "tracks" / "vent_summary.json").read_text())
+    assert s["status"] == "failed" and len(s["diagnostics"]) == 3
+    for path in s["diagnostics"]:
+        img = cv2.imread(path)
+        assert img is not None and img.shape[:2] == (400, 640) and path in s["notes"][-1]
 
 
 def test_command_line(lined_take, capsys):
