@@ -182,3 +182,42 @@ def clip_hints(scene, take, start):
         start = int(frames[0])
     hints = {cam.name: obs[start, v].tolist() for v, cam in enumerate(take.rig) if seen[start, v]}
     return hints, start
+
+
+def clip_marker_hints(scene, take, targets) -> list:
+    """Hand markers for a tracking job (core.tracking.hints): the enabled markers of the clip
+    tracks named after a target (canopy, payload; a panel colour), each a Hint at its frame set
+    and camera, locked when the track is locked (Lock in the Movie Clip Editor: the marker is
+    the measurement), else where to look."""
+    from ..core.tracking.hints import Hint
+
+    clips = take_clips(scene)
+    n = take.time_base.n_sets
+    hints = []
+    for cam in take.rig:
+        clip = clips.get(cam.name)
+        if clip is None:
+            continue
+        width, height = _footage_size(scene, cam.name, clip)
+        for track in clip.tracking.tracks:
+            if track.name not in targets:
+                continue
+            frames, co, muted = _markers(track)
+            sets = clip_to_scene_frame(clip, frames)
+            keep = ~muted & (sets >= 0) & (sets < n)
+            uv = normalized_to_pixels(co[keep], width, height)
+            hints += [Hint(int(k), cam.name, track.name, float(p[0]), float(p[1]), bool(track.lock))
+                      for k, p in zip(sets[keep], uv)]
+    return hints
+
+
+def hints_file_for(scene, take, targets, job: str) -> str | None:
+    """The clips' hand markers for `job` written as its hints CSV under the take's tracks
+    folder (the job reads them from there); None when there are none."""
+    from ..core.tracking.hints import write_hints_csv
+
+    hints = clip_marker_hints(scene, take, targets)
+    if not hints:
+        return None
+    take.paths.tracks.mkdir(parents=True, exist_ok=True)
+    return str(write_hints_csv(take.paths.tracks / f"hints_{job}.csv", hints))

@@ -132,11 +132,25 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
             config["start"] = start
         return config
 
-    def system_config(self) -> dict:
+    def system_config(self, scene=None, take=None) -> dict:
         """The track-system job's config: the panel's gate is the vent's (1 px default); ground
-        cameras' pointing noise needs more."""
-        return {"middle": self.start_frame if self.start_frame >= 0 else None,
-                "max_reproj_px": max(float(self.max_reproj_px), 3.0)}
+        cameras' pointing noise needs more. Clip tracks named canopy and payload are hand
+        markers (addon.clip_tracks.clip_marker_hints)."""
+        config = {"middle": self.start_frame if self.start_frame >= 0 else None,
+                  "max_reproj_px": max(float(self.max_reproj_px), 3.0)}
+        if scene is not None and take is not None:
+            from .clip_tracks import hints_file_for
+
+            config["hints"] = hints_file_for(scene, take, ("canopy", "payload"), "track-system")
+        return config
+
+    def canopy_relative_config(self, scene, take) -> dict:
+        """The track-canopy-relative job's config: clip tracks named red and green (the panels)
+        in the upward camera's clip are hand markers."""
+        from ..core.tracking.canopy_colour import DEFAULT_PANELS
+        from .clip_tracks import hints_file_for
+
+        return {"hints": hints_file_for(scene, take, DEFAULT_PANELS, "track-canopy-relative")}
 
 
 def _skirt_display_updater(setting):

@@ -52,7 +52,7 @@ class CHUTESCOPE_OT_track_system(_TrackingJob, bpy.types.Operator):
     job_label, job_name = "tracking canopy and payload", "track-system"
 
     def job_config(self, context, take):
-        return self.job_state(context).system_config()
+        return self.job_state(context).system_config(context.scene, take)
 
 
 class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
@@ -62,6 +62,9 @@ class CHUTESCOPE_OT_track_canopy_relative(_TrackingJob, bpy.types.Operator):
     bl_idname = "chutescope.track_canopy_relative"
     bl_label = "Track Canopy from Payload"
     job_label, job_name = "measuring the canopy from the payload camera", "track-canopy-relative"
+
+    def job_config(self, context, take):
+        return self.job_state(context).canopy_relative_config(context.scene, take)
 
     @classmethod
     def poll(cls, context):

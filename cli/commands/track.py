@@ -22,6 +22,12 @@ def track_target(text: str) -> str:
                                      "(the payload's upward camera)")
 
 
+def _hints_file(args) -> str | None:
+    from pathlib import Path
+
+    return str(Path(args.hints).resolve()) if args.hints else None
+
+
 def _cmd_track_system(args) -> int:
     from ...core.runtime.frame_runner import ConsoleProgress
     from ...core.jobs import run_job
@@ -29,7 +35,8 @@ def _cmd_track_system(args) -> int:
 
     config = {"middle": args.start, "max_reproj_px": args.max_reproj_px or 3.0,
               "smooth_window_s": args.smooth_window or 1.0, "outlier_filter": not args.no_outlier_filter,
-              "body_contrast": args.body_contrast, "scoring": {"canopy_centre": args.canopy_centre}}
+              "body_contrast": args.body_contrast, "scoring": {"canopy_centre": args.canopy_centre},
+              "hints": _hints_file(args)}
     with ConsoleProgress("score cameras", unit="frame") as progress:
         s = run_job("track-system", load_take(args.take), config, progress)
     for body, b in s["bodies"].items():
@@ -65,7 +72,8 @@ def _cmd_track_relative(args) -> int:
 
     with ConsoleProgress("canopy-relative", unit="set") as progress:
         s = run_job("track-canopy-relative", load_take(args.take),
-                    {"trailing_distance_m": args.trailing_distance, "panels": tuple(args.panels.split(","))}, progress)
+                    {"trailing_distance_m": args.trailing_distance, "panels": tuple(args.panels.split(",")),
+                     "hints": _hints_file(args)}, progress)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(s.get("counts", {}).items()))
     print(f"canopy-relative: {counts}; {s['seconds_per_frame'] * 1000:.0f} ms per frame; twist "
           f"{s.get('twist_convention', '')}")
@@ -159,6 +167,10 @@ def add_parser(sub) -> None:
                           "or hues in degrees); the twist is the direction from SECOND to FIRST (default red,green)")
     trk.add_argument("--no-outlier-filter", action="store_true",
                      help="canopy,payload: keep the pixel histories' outliers")
+    trk.add_argument("--hints", metavar="CSV",
+                     help="canopy,payload and canopy-relative: hand markers (frame,camera,target,u,v,locked; "
+                          "target canopy/payload or a panel colour): locked = the measurement (status manual), "
+                          "else where to look on a frame the tracking failed (status guided)")
     trk.add_argument("--body-contrast", choices=("sky", "dark"), default="sky",
                      help="canopy,payload: sky (default): bodies are what differs from a fitted sky in colour or "
                           "brightness (white and coloured gores alike); dark: bodies darker than the sky (the paper's)")

@@ -432,6 +432,11 @@ class CanopyMeasurement:
     def ok(self) -> bool:
         return self.status == OK
 
+    @property
+    def measured(self) -> bool:
+        """Values present: measured, or guided or measured by hand (core.tracking.hints)."""
+        return self.status in (OK, "guided", "manual")
+
     def flagged(self, status: str, detail: str = "") -> "CanopyMeasurement":
         """The same frame flagged: values cleared."""
         return replace(self, status=status, detail=detail, u_px=None, v_px=None, dx_m=None, dy_m=None,
@@ -439,19 +444,23 @@ class CanopyMeasurement:
 
 
 def measure_frame(frame: np.ndarray, maps: UndistortionMaps, trailing_distance_m: float, *,
-                  full_scale: float | None = None, panels=DEFAULT_PANELS) -> CanopyMeasurement:
+                  full_scale: float | None = None, panels=DEFAULT_PANELS, near: dict | None = None) -> CanopyMeasurement:
     """The canopy's centre and twist in one BGR frame of the upward camera (see the module doc);
-    `panels`: the two panel colours, the first in the role of the paper's red."""
+    `panels`: the two panel colours, the first in the role of the paper's red; `near`: per
+    colour a pixel (u, v) a panel is sought around (a hand marker): within a quarter of the
+    image's shorter side of it."""
     rgb = rgb_from_frame(frame, full_scale)
+    near = near or {}
     cam = maps.camera
     if rgb.shape[:2] != (cam.height, cam.width):
         raise InputError(f"frame is {rgb.shape[1]}x{rgb.shape[0]} but the calibration says {cam.width}x{cam.height}",
                          camera=cam.name, fix="use the calibration made for this footage")
     first, second = check_panels(panels)
-    red = find_panel(rgb, first, maps)
+    search = {c: _only_near(rgb, near[c]) if c in near else rgb for c in (first, second)}
+    red = find_panel(search[first], first, maps)
     if red is None:
         return CanopyMeasurement(f"no {first} panel")
-    green = find_panel(rgb, second, maps)
+    green = find_panel(search[second], second, maps)
     if green is None:
         return CanopyMeasurement(f"no {second} panel", red=replace(red, mask=None))
     sat, where = washed_out_on_panels(rgb, [red, green])
@@ -468,6 +477,30 @@ def measure_frame(frame: np.ndarray, maps: UndistortionMaps, trailing_distance_m
     if split:
         return m.flagged(OCCLUDED, ", ".join(split))
     return m
+
+
+def _only_near(rgb: np.ndarray, uv) -> np.ndarray:
+    """The frame with everything farther than a quarter of its shorter side from uv turned
+    grey (no colour: no panel there)."""
+    H, W = rgb.shape[:2]
+    v, u = np.ogrid[0:H, 0:W]
+    far = (u - uv[0]) ** 2 + (v - uv[1]) ** 2 > (0.25 * min(H, W)) ** 2
+    out = rgb.copy()
+    out[far] = out[far].mean(axis=-1, keepdims=True)
+    return out
+
+
+def manual_measurement(uv_first, uv_second, maps: UndistortionMaps, trailing_distance_m: float,
+                       status: str) -> CanopyMeasurement:
+    """The centre and twist from two hand-marked panel centres (pixels)."""
+    cam = maps.camera
+    first = cam.undistort_normalized(cam.pixels_to_normalized(np.asarray(uv_first, float)))
+    second = cam.undistort_normalized(cam.pixels_to_normalized(np.asarray(uv_second, float)))
+    c = 0.5 * (first + second)
+    uv = cam.normalized_to_pixels(cam.distort_normalized(c))
+    v = first - second
+    return CanopyMeasurement(status, float(uv[0]), float(uv[1]), float(trailing_distance_m * c[0]),
+                             float(trailing_distance_m * c[1]), wrap_deg(math.degrees(math.atan2(v[1], v[0]))))
 
 
 # ---- over the take ----------------------------------------------------------------------------

@@ -29,13 +29,14 @@ import time
 import tomllib
 from collections import Counter, deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .canopy_colour import (DEFAULT_PANELS, OK, CanopyMeasurement, check_panels, flag_inconsistent, measure_frame,
-                            undistortion_maps, wrap_deg)
+from .canopy_colour import (DEFAULT_PANELS, OK, CanopyMeasurement, check_panels, flag_inconsistent,
+                            manual_measurement, measure_frame, undistortion_maps, wrap_deg)
+from .hints import GUIDED, MANUAL, read_hints_csv
 from ..errors import ChuteScopeError, InputError
 from ..options import JobOptions
 from ..footage.take import Take, require_take, write_atomic
@@ -67,7 +68,7 @@ def _camera_and_distance(take: Take, camera: str | None, trailing_distance_m: fl
 
 
 def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m: float | None = None,
-                        panels=DEFAULT_PANELS, progress=None) -> dict:
+                        panels=DEFAULT_PANELS, hints: str | None = None, progress=None) -> dict:
     """Measure every frame set of the take's upward camera and write the track and summary;
     returns the summary. `panels`: the two panel colours (names or hues), the first the one
     the twist points to. progress(done, total, frame=frame_set, failed=...) after each frame set."""
@@ -75,6 +76,8 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
     t_start = time.time()
     panels = check_panels(panels)
     name, D = _camera_and_distance(take, camera, trailing_distance_m)
+    marks = [] if not hints else read_hints_csv(take.root / hints, cameras=[name], targets=panels,
+                                                n_frames=take.time_base.n_sets)
     cam = take.rig[name]
     src = take.sources[name]
     if src.size != cam.size:
@@ -128,6 +131,19 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
             done += 1
             finish(done)
     results = flag_inconsistent(results)
+    by_frame: dict[int, dict] = {}
+    for h in marks:
+        by_frame.setdefault(h.frame, {})[h.target] = h
+    for k, marked in sorted(by_frame.items()):
+        if all(p in marked and marked[p].locked for p in panels):      # the person measured it
+            results[k] = manual_measurement(marked[panels[0]].uv, marked[panels[1]].uv, maps, D, MANUAL)
+        elif not results[k].ok:
+            frame, _ = read(k)
+            if frame is not None:
+                again = measure_frame(frame, maps, D, full_scale=src.full_scale, panels=panels,
+                                      near={p: h.uv for p, h in marked.items()})
+                if again.ok:
+                    results[k] = replace(again, status=GUIDED)
     return _write(take, name, D, tb, results, t_start, panels)
 
 
@@ -147,7 +163,7 @@ def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement]
                     _fmt(m.dy_m, 6), _fmt(m.twist_deg, 4), m.status])
     write_atomic(out / TRACK_FILE, buf.getvalue())
     counts = Counter(m.status for m in results)
-    flagged = [(k, m) for k, m in enumerate(results) if not m.ok]
+    flagged = [(k, m) for k, m in enumerate(results) if not m.measured]
     n_ok = counts.get(OK, 0)
     notes = []
     if n_ok < 0.5 * len(results):
@@ -159,6 +175,7 @@ def _write(take: Take, name: str, D: float, tb, results: list[CanopyMeasurement]
         "trailing_distance_m": D,
         "files": {"track": str(out / TRACK_FILE), "summary": str(out / SUMMARY_FILE)},
         "frame_sets": len(results), "frames_ok": n_ok, "counts": dict(sorted(counts.items())),
+        "frames_measured": sum(m.measured for m in results),
         "frames_rejoined": [k for k, m in enumerate(results)
                             if m.ok and any(p is not None and p.rejoined for p in (m.red, m.green))],
         "flagged": {str(k): f"{m.status}: {m.detail}" if m.detail else m.status for k, m in flagged[:MAX_LISTED]},
@@ -225,12 +242,13 @@ class Config(JobOptions):
     camera: str | None = None
     trailing_distance_m: float | None = None
     panels: tuple = DEFAULT_PANELS      # the two panel colours (names or hues in degrees)
+    hints: str | None = None            # CSV of hand markers on the panels (core.tracking.hints)
 
 
 def run(take: Take, config: Config | None = None, progress=None) -> dict:
     config = config or Config()
     return run_canopy_relative(take, camera=config.camera, trailing_distance_m=config.trailing_distance_m,
-                               panels=config.panels, progress=progress)
+                               panels=config.panels, hints=config.hints, progress=progress)
 
 
 @dataclass

@@ -41,9 +41,11 @@ from .trajectory import robust_local_fit
 from .tspi import position_sigma_m, triangulate_bearings
 from . import two_object_scoring as tos
 from .sky_model import sky_contrast_gray
+from .hints import GUIDED, MANUAL, Hint, read_hints_csv
 
 BODIES = ("canopy", "payload")
-GOOD_2D = ("ok", "redetected")
+GOOD_2D = ("ok", "redetected", GUIDED, MANUAL)
+AUTOMATIC = ("ok", "redetected")       # what the outlier filter may flag (a person's marker stands)
 OUTLIER = "outlier"
 NO_FRAME = "no frame"
 
@@ -61,6 +63,7 @@ class SystemTrackConfig:
                                               # brightness, core.tracking.sky_model); dark: the gray frame as
                                               # it is (the paper's: bodies darker than the sky)
     scoring: dict = field(default_factory=dict)   # core.tracking.two_object_scoring.ScoringConfig options
+    hints: str | None = None                  # CSV of hand markers (core.tracking.hints): canopy, payload
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "SystemTrackConfig":
@@ -138,6 +141,36 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
         return dict(pool.map(one, names))
 
 
+def _apply_hints(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig, scored: dict,
+                 hints: list[Hint]) -> None:
+    """A locked marker is the body's position (MANUAL); an unlocked one, on a frame where the
+    body was not measured, is where the body is sought again, in its usual window (GUIDED when
+    it is found there)."""
+    readers = {}
+    for h in hints:
+        track = scored[h.camera]
+        status = getattr(track, f"{h.target}_status")
+        uv = getattr(track, f"{h.target}_uv")
+        if h.locked:
+            uv[h.frame], status[h.frame] = h.uv, MANUAL
+            continue
+        if status[h.frame] in GOOD_2D:
+            continue                 # measured: the marker only shows where to look
+        if h.camera not in readers:
+            readers[h.camera] = _gray_reader(take, h.camera, config.body_contrast)[0]
+        img = readers[h.camera](h.frame)
+        if img is None:
+            continue
+        d = np.linalg.norm(track.canopy_uv - track.payload_uv, axis=1)
+        distance = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.25 * min(img.shape[:2])
+        window = tos.body_window_px(h.target, distance, scoring)
+        _, (found, q) = tos.measure_body(img, np.asarray(h.uv, float), window, h.target, scoring)
+        if np.all(np.isfinite(found)) and q.contrast >= scoring.min_contrast and \
+                np.linalg.norm(found - h.uv) <= 0.5 * window:
+            uv[h.frame], status[h.frame] = found, GUIDED
+            getattr(track, f"{h.target}_contrast")[h.frame] = q.contrast
+
+
 def _image_distance_px(scored: dict, names: list[str]) -> np.ndarray:
     """(n,) per frame set the median over the cameras of the canopy-payload distance in the
     image, px (0 where no camera has both)."""
@@ -185,8 +218,9 @@ def _flag_outliers(times: np.ndarray, track, body: str, cameras: list, name: str
             np.asarray(tos.filter_outliers(times, _steadied(cameras, name, seen),
                                            partner_uv=_steadied(cameras, name, partner)), bool)
         for i in np.flatnonzero(mask & good):
-            status[i] = OUTLIER
-            uv[i] = np.nan
+            if status[i] in AUTOMATIC:
+                status[i] = OUTLIER
+                uv[i] = np.nan
     return uv, status
 
 
@@ -200,7 +234,10 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
     tb = take.time_base
     names = take.camera_names
     _ = take.gimbals   # read (and check) every gimbal file before the long work; static cameras have none
+    hints = [] if not config.hints else read_hints_csv(
+        take.root / config.hints, cameras=names, targets=BODIES, n_frames=tb.n_sets)
     scored = _score_all(take, config, scoring, progress)
+    _apply_hints(take, config, scoring, scored, hints)
     n, V = tb.n_sets, len(names)
     times = tb.times_s
     cameras = [take.pointed_cameras(k) for k in range(n)]

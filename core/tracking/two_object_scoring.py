@@ -516,6 +516,26 @@ def _paraboloid_peak(z: np.ndarray, iy: int, ix: int, fit_px: int) -> tuple[floa
 
 # ------------------------------------------------------------ whole camera
 
+def body_window_px(name: str, distance: float, cfg: ScoringConfig) -> float:
+    """The side of a body's tracking window at a canopy-payload distance (px) in the image."""
+    return (cfg.canopy_window if name == "canopy" else cfg.payload_window) * distance
+
+
+def measure_body(gray: np.ndarray, centre, window_px: float, name: str, cfg: ScoringConfig):
+    """A body near `centre`: the darkest spot, re-centred cfg.refine_passes times; (first,
+    final) as (uv, SpotQuality) pairs, the canopy's final position its silhouette's centroid
+    where cfg.canopy_centre says so."""
+    first = darkest_spot(gray, centre, window_px, **cfg.spot())
+    uv, q = first
+    for _ in range(cfg.refine_passes):
+        if not np.all(np.isfinite(uv)):
+            break
+        uv, q = darkest_spot(gray, uv, window_px, **cfg.spot())
+    if name == "canopy" and cfg.canopy_centre == "silhouette" and np.all(np.isfinite(uv)):
+        uv = silhouette_centroid(gray, uv, window_px, cfg)
+    return first, (uv, q)
+
+
 def score_camera(read_gray: Callable[[int], np.ndarray | None], frame_indices: Sequence[int], *,
                  middle: int | None = None, config: ScoringConfig | None = None) -> ScoredTrack:
     """Canopy and payload centres on every frame of one camera. read_gray(k) gives frame k as
@@ -595,17 +615,7 @@ class _Scorer:
         return self._held[1]
 
     def measure(self, img, centre, window_px, name: str = "payload"):
-        """Darkest spot at `centre`, then re-centred refine_passes times: (first, final); the
-        canopy's final position its silhouette's centroid where cfg.canopy_centre says so."""
-        first = darkest_spot(img, centre, window_px, **self.cfg.spot())
-        uv, q = first
-        for _ in range(self.cfg.refine_passes):
-            if not np.all(np.isfinite(uv)):
-                break
-            uv, q = darkest_spot(img, uv, window_px, **self.cfg.spot())
-        if name == "canopy" and self.cfg.canopy_centre == "silhouette" and np.all(np.isfinite(uv)):
-            uv = silhouette_centroid(img, uv, window_px, self.cfg)
-        return first, (uv, q)
+        return measure_body(img, centre, window_px, name, self.cfg)
 
     def record(self, pos: int, name: str, status: str, uv=None, quality: SpotQuality | None = None):
         t = self.track
@@ -615,7 +625,7 @@ class _Scorer:
         getattr(t, f"{name}_padded")[pos] = math.nan if quality is None else quality.padded
 
     def window(self, name: str, distance: float) -> float:
-        return (self.cfg.canopy_window if name == "canopy" else self.cfg.payload_window) * distance
+        return body_window_px(name, distance, self.cfg)
 
     def detect(self, pos: int, prior) -> _State | None:
         """Segment and classify frame `pos`; when the system is found, measure both bodies

@@ -127,3 +127,27 @@ def test_canopy_relative_empty_carries_position_and_twist(clean_blend, payload_t
         x_cam = cam.R @ M[:3, 0]
         assert math.degrees(math.atan2(x_cam[1], x_cam[0])) == pytest.approx(rel.twist_deg[k], abs=1e-3)
         assert obj["twist_deg"] == pytest.approx(rel.twist_deg[k], abs=1e-3)
+
+
+def test_clip_markers_named_payload_are_hand_markers_of_the_system_tracking(ground_scene, ground_take):
+    """A locked clip track named "payload" in cam1's clip: its marker is cam1's payload position
+    at that frame set (status manual), through the Movie Clip API as a user leaves it."""
+    import csv
+
+    from chutescope.addon.clip_tracks import pixels_to_normalized, scene_to_clip_frame, take_clips
+
+    clip = take_clips(ground_scene)["cam1"]
+    k = 10
+    with open(ground_take.root / "truth" / "pixels_cam1.csv", newline="") as fh:
+        t = next(r for r in csv.DictReader(fh) if int(r["frame"]) == k)
+    uv = np.array([float(t["payload_u"]), float(t["payload_v"])]) + 0.05   # where the person put it
+    frame = int(scene_to_clip_frame(clip, k))
+    track = clip.tracking.tracks.new(name="payload", frame=frame)
+    marker = track.markers.find_frame(frame)
+    marker.co = tuple(pixels_to_normalized(uv, 320, 240))
+    track.lock = True
+    assert bpy.ops.chutescope.track_system() == {"FINISHED"}
+    with open(ground_take.analysis_dir / "tracks" / "payload_2d.csv", newline="") as fh:
+        row = next(r for r in csv.DictReader(fh) if r["camera"] == "cam1" and int(r["frame"]) == k)
+    assert row["status"] == "manual"
+    assert np.allclose([float(row["u"]), float(row["v"])], uv, atol=1e-3)
