@@ -69,8 +69,8 @@ def _print_canopy_products(s: dict) -> None:
     print(f"area: {a['frames_ok']} of {len(s['frames'])} frame sets, "
           f"median {a['area_m2'].get('median', float('nan')):.2f} m^2, hull bias removed "
           f"{a['hull_bias_removed_percent'].get('median', float('nan')):.2f} % (median), "
-          f"sigma {a['sigma_m2'].get('median', float('nan')):.2f} m^2 (propagated), "
-          f"{a['sigma_mc_m2'].get('median', float('nan')):.2f} m^2 (Monte Carlo)")
+          f"sigma {a['sigma_m2'].get('median', float('nan')):.2f} m^2 (propagated, with the rig's depth scale), "
+          f"{a['sigma_mc_m2'].get('median', float('nan')):.2f} m^2 (Monte Carlo, the points' noise alone)")
     print(f"tilt: {p['tilt']['frames_ok']} frame sets; skirt contours: {p['skirt']['frames_ok']}; "
           f"profile: {p['profile'].get('n_frames', 0)} frame sets")
     for method in ("klt", "cpd"):

@@ -6,8 +6,11 @@
 Files, all under TAKE/analysis/products/ (CSV with a header; an empty cell is "no value"):
 
     area.csv          frame,time_s,area_m2,area_hull_m2,sigma_m2,area_tight_m2,sigma_mc_m2,
-                      n_points,n_boundary,area_normalized,area_smooth_m2,status,area_silhouette_m2
-                      (core/products/projected_area.py; area_smooth_m2: area_m2 through a robust local
+                      n_points,n_boundary,area_normalized,area_smooth_m2,status,area_silhouette_m2,
+                      sigma_scale_m2
+                      (core/products/projected_area.py; sigma_m2: the hull vertices' noise and the
+                      rig's depth-scale uncertainty together, sigma_scale_m2 the latter alone (twice
+                      the pose correction's depth-scale sigma times the area); area_smooth_m2: area_m2 through a robust local
                       quadratic in time over --area-smooth-window seconds: the per-frame errors
                       are independent frame to frame, the area is not; area_silhouette_m2: the
                       cameras' silhouettes at the cloud's level over --silhouette-window,
@@ -56,7 +59,8 @@ from ..csv_table import write_csv as _write_csv
 from ..footage.take import Take, require_take, write_atomic
 
 AREA_COLUMNS = ["frame", "time_s", "area_m2", "area_hull_m2", "sigma_m2", "area_tight_m2", "sigma_mc_m2",
-                "n_points", "n_boundary", "area_normalized", "area_smooth_m2", "status", "area_silhouette_m2"]
+                "n_points", "n_boundary", "area_normalized", "area_smooth_m2", "status", "area_silhouette_m2",
+                "sigma_scale_m2"]
 TILT_COLUMNS = ["frame", "time_s", "tilt_deg", "azimuth_deg"]
 VELOCITY_COLUMNS = ["frame", "time_s", "n_points", "median_speed_m_s", "p95_speed_m_s", "mean_vx_m_s", "mean_vy_m_s",
                     "median_speed_rel_m_s"]
@@ -154,6 +158,7 @@ class _Inputs:
         self.rig = _clouds_rig(take, first)
         self.rig_file = str(self.rig.source or take.calibration)
         self.plane_R, self.plane_origin = self.rig.rig_frame()
+        self.depth_scale_sd = depth_scale_sd(take, self.rig_file)
         self.vent, track_pivot = read_vent_track(take.analysis_dir)
         self.vent_row = {int(k): i for i, k in enumerate(self.vent.frame)} if self.vent else {}
         pivot = config.pivot if config.pivot is not None else track_pivot
@@ -222,10 +227,31 @@ def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], d
     per_camera = _silhouette_areas(inp, estimates, progress) if config.silhouette else {}
     fused, sil_frames, sil_ratios = _silhouette_series(inp, frames, area, per_camera, config.silhouette_window_s)
     for k, a, a_smooth, a_sil in zip(frames, estimates.values(), smooth, fused):
+        # the rig's depth scale moves every lateral size with it: the area by twice its share
+        scale = 2.0 * inp.depth_scale_sd * a.area_m2
+        a.sigma_m2 = math.hypot(a.sigma_m2, scale) if math.isfinite(scale) else a.sigma_m2
         rows.append([k, inp.time_s[k], a.area_m2, a.area_hull_m2, a.sigma_m2, a.area_tight_m2, a.sigma_mc_m2,
                      a.n_points, a.n_boundary, a.area_m2 / peak if math.isfinite(peak) else float("nan"),
-                     a_smooth, a.status, a_sil])
+                     a_smooth, a.status, a_sil, scale])
     return rows, estimates, (sil_frames, sil_ratios)
+
+
+def depth_scale_sd(take: Take, rig_file: str) -> float:
+    """The rig's depth-scale uncertainty (a fraction, 1-sigma) where the clouds were made with
+    the pose-corrected rig: its report's least determined combination (held at the calibration
+    or fitted, the data do not fix it better). 0 for the calibration as given (its own
+    uncertainty is not known here)."""
+    from ..reconstruction.reconstruct_job import POSE_REPORT
+
+    report = take.paths.pose / POSE_REPORT
+    if Path(rig_file).resolve() != take.paths.pose_rig.resolve() or not report.is_file():
+        return 0.0
+    try:
+        weak = json.loads(report.read_text()).get("weakest_combination") or {}
+    except (OSError, ValueError):
+        return 0.0
+    sd = weak.get("depth_scale_sd_percent")
+    return float(sd) / 100.0 if isinstance(sd, (int, float)) and math.isfinite(sd) else 0.0
 
 
 def _silhouette_areas(inp: _Inputs, estimates: dict, progress) -> dict:

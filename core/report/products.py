@@ -41,7 +41,8 @@ PLOT_CAPTIONS = {
     "area": "Bias-corrected area per frame set with its ±1σ band, the area smoothed in time (red), the area "
             "from the cameras' silhouettes at the cloud's level (brown), the convex "
             "hull and tight boundary it is corrected from, and the truth (black) on a synthetic take; below, σ "
-            "propagated analytically and by Monte Carlo.",
+            "propagated analytically (with the rig's depth-scale uncertainty) and by Monte Carlo (the points' "
+            "noise alone).",
     "area_tilt": "Area and tilt over time, and area against tilt (colour: time).",
     "tilt": "Canopy tilt (vent about the pivot, against the projection axis) and its azimuth; the truth dashed on a "
             "synthetic take.",

@@ -148,3 +148,28 @@ def test_cpd_span_and_silhouette_window_are_checked_before_any_work(analysed_tak
     with pytest.raises(InputError) as e:
         run_products(load_take(analysed_take), ProductsConfig(silhouette_window_s=float("nan"), report=False))
     assert "silhouette window" in str(e.value)
+
+
+def test_the_area_sigma_carries_the_pose_corrections_depth_scale(analysed_take, tmp_path):
+    # every lateral size scales with depth: the rig's depth-scale sigma (the pose correction's
+    # least determined combination) goes into sigma_m2, twice over (area), where that rig made
+    # the clouds; the calibration as given carries none that is known here
+    import json
+    import shutil
+
+    from chutescope.core.products.products_job import depth_scale_sd
+
+    root = tmp_path / "take"
+    shutil.copytree(analysed_take, root, ignore=shutil.ignore_patterns("clouds", "products"))
+    take = load_take(root)
+    take.paths.pose.mkdir(parents=True, exist_ok=True)
+    shutil.copy(take.calibration, take.paths.pose_rig)
+    (take.paths.pose / "report.json").write_text(json.dumps({"weakest_combination": {"depth_scale_sd_percent": 5.0}}))
+    assert depth_scale_sd(take, str(take.paths.pose_rig)) == pytest.approx(0.05)
+    assert depth_scale_sd(take, str(take.calibration)) == 0.0
+
+
+def test_sigma_scale_column_is_zero_with_the_calibration_as_given(products):
+    root, _ = products
+    ok = [r for r in _rows(root / "analysis" / "products" / "area.csv") if r["status"] == "ok"]
+    assert ok and all(float(r["sigma_scale_m2"]) == 0.0 for r in ok)
