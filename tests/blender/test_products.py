@@ -112,7 +112,8 @@ def expected_products():
     k = np.arange(N_SETS, dtype=float)
     area = {"area_m2": 10 + k, "area_hull_m2": 10.5 + k, "sigma_m2": 0.1 + 0.01 * k, "area_tight_m2": 9 + k,
             "sigma_mc_m2": np.full(N_SETS, 0.05), "n_points": 100 + k, "n_boundary": np.full(N_SETS, 20.0),
-            "area_normalized": (10 + k) / 15, "area_smooth_m2": 10.1 + k, "area_silhouette_m2": 10.05 + k}
+            "area_normalized": (10 + k) / 15, "area_smooth_m2": 10.1 + k, "area_silhouette_m2": 10.05 + k,
+            "sigma_scale_m2": 0.02 * (10 + k)}
     for col in area:
         area[col][2] = NAN
     area["n_points"][2] = 12
