@@ -60,6 +60,8 @@ def _cmd_track_system(args) -> int:
                   f"(geometry explains {e['east']:.3f}/{e['north']:.3f}/{e['up']:.3f} m) over {b['frames']} sets")
     for name in s.get("never_classified", []):
         print(f"  note: {name} never found two bodies it could classify as canopy and payload")
+    for note in s.get("notes", []):
+        print(f"  note: {note}")
     print(f"wrote {TakePaths.of(s['take']).tracks}: canopy.csv, payload.csv, their _2d.csv, "
           "system_summary.json")
     return 1 if s["status"] == "failed" else 0
@@ -89,7 +91,7 @@ def _cmd_track_relative(args) -> int:
               f"flagged: glare {t['glare_flagged']} of {t['glare_frames']}, occluded {t['occluded_flagged']} of "
               f"{t['occluded_frames']}, clean {t['clean_flagged']} of {t['clean_frames']}")
     print(f"wrote {s['files']['track']} and {s['files']['summary']}")
-    return 0
+    return 1 if s.get("status") == "failed" else 0
 
 
 def cmd_track(args) -> int:

@@ -144,7 +144,44 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
                                       near={p: h.uv for p, h in marked.items()})
                 if again.ok:
                     results[k] = replace(again, status=GUIDED)
-    return _write(take, name, D, tb, results, t_start, panels)
+    summary = _write(take, name, D, tb, results, t_start, panels)
+    if summary["frames_measured"] == 0:   # nothing measured: fail, and show what the search saw
+        k = next((k for k in range(n // 2, n) if read(k)[0] is not None), None)
+        if k is not None:
+            picture = write_panel_diagnostics(take.paths.tracks / "canopy_relative_diagnostics", read(k)[0],
+                                              src.full_scale, panels, k)
+            summary["diagnostics"] = [str(picture)]
+            summary["notes"].append(f"no frame set was measured: the {panels[0]} and {panels[1]} panel search at "
+                                    f"frame set {k} is drawn in {picture}")
+        summary["status"] = "failed"
+        write_atomic(take.paths.tracks / SUMMARY_FILE, json.dumps(summary, indent=1, default=str))
+    return summary
+
+
+def write_panel_diagnostics(folder: Path, frame, full_scale, panels, frame_set: int) -> Path:
+    """The frame and, beside it, each panel colour's search image (the chroma along its hue
+    less across it, stretched) with the body the threshold isolated outlined."""
+    import cv2
+
+    from .canopy_colour import hue_components, isolate_body, panel_hue_deg, rgb_from_frame, selective_grayscale, \
+        threshold, contrast_stretch
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rgb = rgb_from_frame(frame, full_scale)
+    tiles = [np.clip(rgb[..., ::-1] * 255, 0, 255).astype(np.uint8)]
+    for colour in panels:
+        st = contrast_stretch(selective_grayscale(*hue_components(rgb, panel_hue_deg(colour))))
+        tile = cv2.cvtColor((st.image * 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        body = isolate_body(threshold(st.image))
+        if body is not None:
+            contours, _ = cv2.findContours(body.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            cv2.drawContours(tile, contours, -1, (0, 200, 255), 1)
+        cv2.putText(tile, f"{colour}: peak {st.high:.2f}, contrast {st.contrast:.2f}", (4, 14),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 200, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    path = folder / f"frame_{frame_set:06d}.png"
+    cv2.imwrite(str(path), np.hstack(tiles))
+    return path
 
 
 def _fmt(v, digits: int) -> str:

@@ -141,6 +141,34 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
         return dict(pool.map(one, names))
 
 
+def write_segmentation_diagnostics(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig,
+                                   folder: Path, k: int) -> list[Path]:
+    """Per camera, frame set k as the scoring saw it (the image it works on) with the bodies
+    segmentation found outlined and their areas."""
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if config.body_contrast == "sky" and "segment_by" not in config.scoring:
+        scoring = replace(scoring, segment_by="difference")
+    written = []
+    for name in take.camera_names:
+        img = _gray_reader(take, name, config.body_contrast)[0](k)
+        if img is None:
+            continue
+        bodies, _ = tos.segment_bodies(img, **scoring.segmentation())
+        view = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        for b in bodies:
+            cv2.drawContours(view, [b.contour], -1, (0, 0, 255), 1)
+            cv2.putText(view, f"{b.area:.0f} px", tuple(int(v) for v in b.centroid), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (0, 0, 255), 1, cv2.LINE_AA)
+        cv2.putText(view, f"{name} frame set {k}: {len(bodies)} bodies ({config.body_contrast})", (4, 14),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 255), 1, cv2.LINE_AA)
+        path = folder / f"{name}.png"
+        cv2.imwrite(str(path), view)
+        written.append(path)
+    return written
+
+
 def _apply_hints(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig, scored: dict,
                  hints: list[Hint]) -> None:
     """A locked marker is the body's position (MANUAL); an unlocked one, on a frame where the
@@ -294,6 +322,11 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
         summary["never_classified"] = never
     if all(b["frames_ok"] == 0 for b in summary["bodies"].values()):
         summary["status"] = "failed"
+        pictures = write_segmentation_diagnostics(take, config, scoring, out / "system_diagnostics", n // 2)
+        summary["diagnostics"] = [str(p) for p in pictures]
+        summary.setdefault("notes", []).append(
+            f"no frame set gave a position: what segmentation found at frame set {n // 2} is drawn in "
+            f"{', '.join(str(p) for p in pictures)}")
     truth = _truth_accuracy(take, scored, results, names)
     if truth is not None:
         summary["truth"] = truth

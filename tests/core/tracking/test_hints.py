@@ -106,3 +106,38 @@ def test_bad_hint_files_are_refused_with_the_line(tmp_path):
         assert words in str(e.value) and "h.csv" in str(e.value)
     f.write_text("frame,camera,target,u,v,locked\n3,cam1,canopy,1.5,2,1\n\n")
     assert read_hints_csv(f, **kw) == [Hint(3, "cam1", "canopy", 1.5, 2.0, True)]
+
+
+def test_footage_without_the_system_fails_with_pictures_of_what_the_search_saw(ground, tmp_path):
+    # ground cameras that show only sky, and an upward camera without its panels: the runs
+    # fail (exit status 1) and name one picture per camera of what the search found
+    import shutil
+
+    from chutescope.cli.main import main as cli_main
+    from chutescope.core.synth.payload_camera import make_payload_camera_take
+
+    root = tmp_path / "sky"
+    shutil.copytree(ground.root, root, ignore=shutil.ignore_patterns("analysis"))
+    take = load_take(root)
+    for name in take.camera_names:
+        for f in sorted(take.sources[name].path.iterdir()):
+            img = cv2.imread(str(f))
+            if img is not None:
+                img[:] = np.median(img.reshape(-1, 3), axis=0)
+                cv2.imwrite(str(f), img)
+    assert cli_main(["track", str(root), "--target", "canopy,payload"]) == 1
+    s = __import__("json").loads((root / "analysis" / "tracks" / "system_summary.json").read_text())
+    assert s["status"] == "failed" and len(s["diagnostics"]) == 3
+    assert all(cv2.imread(p) is not None and p in s["notes"][-1] for p in s["diagnostics"])
+
+    up = tmp_path / "up"
+    make_payload_camera_take(up, width=200, height=150, n_frames=4, seed=3, glare=False, occlusion=False)
+    take = load_take(up)
+    for f in sorted(take.sources[take.camera_names[0]].path.iterdir()):
+        img = cv2.imread(str(f))
+        if img is not None:
+            cv2.imwrite(str(f), cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR))
+    assert cli_main(["track", str(up), "--target", "canopy-relative"]) == 1
+    s = __import__("json").loads((up / "analysis" / "tracks" / "canopy_relative_summary.json").read_text())
+    assert s["status"] == "failed" and len(s["diagnostics"]) == 1
+    assert cv2.imread(s["diagnostics"][0]).shape[:2] == (150, 600)       # the frame and both panels' searches
