@@ -117,6 +117,22 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
                                            precision=2,
                                            description="A view whose reprojection error exceeds this, pixels, "
                                                        "is dropped while a majority of views remains")
+    body_contrast: bpy.props.EnumProperty(
+        name="Bodies", default="sky",
+        items=[("sky", "Differ from the sky", "Canopy and payload are what differs from a fitted sky in colour or "
+                                              "brightness (white and coloured gores alike)"),
+               ("dark", "Darker than the sky", "The paper's rule: bodies darker than the sky")],
+        description="Ground cameras: what makes canopy and payload stand out")
+    canopy_centre: bpy.props.EnumProperty(
+        name="Canopy Centre", default="darkest-spot",
+        items=[("darkest-spot", "Darkest spot", "The paper's tracker"),
+               ("silhouette", "Silhouette", "The filled outline's centroid: for striped canopies")],
+        description="Ground cameras: which point of the canopy is tracked")
+    panels: bpy.props.StringProperty(
+        name="Panels", default="red,green",
+        description="Upward camera: the two panel colours, FIRST,SECOND (red, orange, yellow, green, cyan, blue, "
+                    "magenta or hues in degrees); the twist is the direction from SECOND to FIRST; clip tracks named "
+                    "after them are hand markers")
 
     def vent_config(self, scene, take) -> dict:
         """The panel as the track-vent job's config (automatic settings left out); a clip track
@@ -137,7 +153,8 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
         cameras' pointing noise needs more. Clip tracks named canopy and payload are hand
         markers (addon.clip_tracks.clip_marker_hints)."""
         config = {"middle": self.start_frame if self.start_frame >= 0 else None,
-                  "max_reproj_px": max(float(self.max_reproj_px), 3.0)}
+                  "max_reproj_px": max(float(self.max_reproj_px), 3.0), "body_contrast": self.body_contrast,
+                  "scoring": {"canopy_centre": self.canopy_centre}}
         if scene is not None and take is not None:
             from .clip_tracks import hints_file_for
 
@@ -145,12 +162,13 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
         return config
 
     def canopy_relative_config(self, scene, take) -> dict:
-        """The track-canopy-relative job's config: clip tracks named red and green (the panels)
-        in the upward camera's clip are hand markers."""
-        from ..core.tracking.canopy_colour import DEFAULT_PANELS
+        """The track-canopy-relative job's config: the panel colours, and clip tracks named after
+        them (red and green by default) in the upward camera's clip as hand markers."""
+        from ..core.tracking.canopy_colour import check_panels
         from .clip_tracks import hints_file_for
 
-        return {"hints": hints_file_for(scene, take, DEFAULT_PANELS, "track-canopy-relative")}
+        panels = check_panels(self.panels.split(","))
+        return {"panels": panels, "hints": hints_file_for(scene, take, panels, "track-canopy-relative")}
 
 
 def _skirt_display_updater(setting):

@@ -151,3 +151,16 @@ def test_clip_markers_named_payload_are_hand_markers_of_the_system_tracking(grou
         row = next(r for r in csv.DictReader(fh) if r["camera"] == "cam1" and int(r["frame"]) == k)
     assert row["status"] == "manual"
     assert np.allclose([float(row["u"]), float(row["v"])], uv, atol=1e-3)
+
+
+def test_the_panel_settings_reach_the_jobs(ground_scene, ground_take):
+    state = ground_scene.chutescope_tracking
+    state.body_contrast, state.canopy_centre, state.panels = "dark", "silhouette", "orange,blue"
+    config = state.system_config(ground_scene, ground_take)
+    assert config["body_contrast"] == "dark" and config["scoring"] == {"canopy_centre": "silhouette"}
+    assert state.canopy_relative_config(ground_scene, ground_take)["panels"] == ("orange", "blue")
+    state.panels = "red"
+    from chutescope.core.errors import InputError
+    with pytest.raises(InputError):
+        state.canopy_relative_config(ground_scene, ground_take)
+    state.body_contrast, state.canopy_centre, state.panels = "sky", "darkest-spot", "red,green"
