@@ -114,8 +114,6 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
     n = take.time_base.n_sets
     names = take.camera_names
     middle = n // 2 if config.middle is None else int(config.middle)
-    if config.body_contrast == "sky" and "segment_by" not in config.scoring:
-        scoring = replace(scoring, segment_by="difference")   # the sky is level: a threshold finds the bodies
     if not 0 <= middle < n:
         raise InputError(f"start frame set {middle} is outside 0..{n - 1}", fix="give --start within the take")
     done = {"n": 0}
@@ -141,6 +139,15 @@ def _score_all(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig
         return dict(pool.map(one, names))
 
 
+def _scoring(config: SystemTrackConfig) -> tos.ScoringConfig:
+    """The scoring options the job runs with: the config's, segmented by a threshold where the
+    frame handed on is the difference from a fitted sky (its sky is level) unless it says otherwise."""
+    scoring = tos.ScoringConfig.from_dict(config.scoring)
+    if config.body_contrast == "sky" and "segment_by" not in config.scoring:
+        scoring = replace(scoring, segment_by="difference")
+    return scoring
+
+
 def write_segmentation_diagnostics(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConfig,
                                    folder: Path, k: int) -> list[Path]:
     """Per camera, frame set k as the scoring saw it (the image it works on) with the bodies
@@ -148,8 +155,6 @@ def write_segmentation_diagnostics(take: Take, config: SystemTrackConfig, scorin
     import cv2
 
     folder.mkdir(parents=True, exist_ok=True)
-    if config.body_contrast == "sky" and "segment_by" not in config.scoring:
-        scoring = replace(scoring, segment_by="difference")
     written = []
     for name in take.camera_names:
         img = _gray_reader(take, name, config.body_contrast)[0](k)
@@ -174,7 +179,7 @@ def _apply_hints(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConf
     """A locked marker is the body's position (MANUAL); an unlocked one, on a frame where the
     body was not measured, is where the body is sought again, in its usual window (GUIDED when
     it is found there)."""
-    readers = {}
+    readers, distances = {}, {}
     for h in hints:
         track = scored[h.camera]
         status = getattr(track, f"{h.target}_status")
@@ -186,11 +191,12 @@ def _apply_hints(take: Take, config: SystemTrackConfig, scoring: tos.ScoringConf
             continue                 # measured: the marker only shows where to look
         if h.camera not in readers:
             readers[h.camera] = _gray_reader(take, h.camera, config.body_contrast)[0]
+            d = np.linalg.norm(track.canopy_uv - track.payload_uv, axis=1)
+            distances[h.camera] = float(np.nanmedian(d)) if np.isfinite(d).any() else None
         img = readers[h.camera](h.frame)
         if img is None:
             continue
-        d = np.linalg.norm(track.canopy_uv - track.payload_uv, axis=1)
-        distance = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.25 * min(img.shape[:2])
+        distance = distances[h.camera] or 0.25 * min(img.shape[:2])
         window = tos.body_window_px(h.target, distance, scoring)
         _, (found, q) = tos.measure_body(img, np.asarray(h.uv, float), window, h.target, scoring)
         if np.all(np.isfinite(found)) and q.contrast >= scoring.min_contrast and \
@@ -226,11 +232,11 @@ def _steadied(cameras: list, name: str, uv: np.ndarray) -> np.ndarray:
     return out
 
 
-def _flag_outliers(times: np.ndarray, track, body: str, cameras: list, name: str) -> tuple[np.ndarray, list[str]]:
+def _flag_outliers(times: np.ndarray, track, body: str, steadied: dict) -> tuple[np.ndarray, list[str]]:
     """The body's pixel history with the filter's outliers set to NaN and marked "outlier":
     those that the filter (on the history and on its difference to the other body's) finds
     both in the pixel history and in the history as a fixed pointing would have seen it
-    (_steadied)."""
+    (steadied[body], from _steadied)."""
     other = "payload" if body == "canopy" else "canopy"
     uv = getattr(track, f"{body}_uv").copy()
     partner = getattr(track, f"{other}_uv").copy()
@@ -243,8 +249,9 @@ def _flag_outliers(times: np.ndarray, track, body: str, cameras: list, name: str
         # an outlier in both histories: the gimbal's own jitter moves the pixel history alone,
         # its encoder noise the steadied one alone, a tracking slip both
         mask = np.asarray(tos.filter_outliers(times, seen, partner_uv=partner), bool) & \
-            np.asarray(tos.filter_outliers(times, _steadied(cameras, name, seen),
-                                           partner_uv=_steadied(cameras, name, partner)), bool)
+            np.asarray(tos.filter_outliers(times, np.where(good[:, None], steadied[body], np.nan),
+                                           partner_uv=np.where(partner_good[:, None], steadied[other], np.nan)),
+                       bool)
         for i in np.flatnonzero(mask & good):
             if status[i] in AUTOMATIC:
                 status[i] = OUTLIER
@@ -256,7 +263,7 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
     """Track canopy and payload in every camera, triangulate them, write the files."""
     require_take(take, "run_system_tracking")
     config = config or SystemTrackConfig()
-    scoring = tos.ScoringConfig.from_dict(config.scoring)
+    scoring = _scoring(config)
     started = time.time()
     take.validate()
     tb = take.time_base
@@ -274,12 +281,15 @@ def run_system_tracking(take: Take, config: SystemTrackConfig | None = None, pro
     summary = {"target": "canopy,payload", "status": "done", "take": str(take.root), "options": asdict(config),
                "frame_sets": n, "cameras": names, "bodies": {}}
     results = {}
+    # each camera's histories as one fixed pointing would have seen them, for the outlier filter
+    steadied = {name: {body: _steadied(cameras, name, getattr(scored[name], f"{body}_uv")) for body in BODIES}
+                for name in names} if config.outlier_filter else {}
     for body in BODIES:
         uv = np.full((n, V, 2), np.nan)
         vstat = np.empty((n, V), object)
         tracks2d = []
         for v, name in enumerate(names):
-            body_uv, status = _flag_outliers(times, scored[name], body, cameras, name) if config.outlier_filter else \
+            body_uv, status = _flag_outliers(times, scored[name], body, steadied[name]) if config.outlier_filter else \
                 (getattr(scored[name], f"{body}_uv"), list(getattr(scored[name], f"{body}_status")))
             for k in range(n):
                 s = status[k]
