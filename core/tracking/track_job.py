@@ -145,13 +145,8 @@ def _acquire(rig: Rig, images: dict, radii: dict | None, hints: dict, gate_px: f
                 continue
             r_list = None if radii is None else list(radii[cam.name] * np.array([0.85, 1.0, 1.15]))
             signed = img if sign > 0 else -img
-            if cam.name in hints:
-                found = vt.acquire_near(signed, hints[cam.name], r_list)
-                # a click wins over any candidate farther than the vent's own radius from it
-                near = [p for p in found if np.hypot(*(p.uv - np.asarray(hints[cam.name], float))) <= p.radius]
-                found = near or found
-            else:
-                found = vt.acquire(signed, r_list)
+            found = vt.acquire_near(signed, hints[cam.name], r_list) if cam.name in hints else \
+                vt.acquire(signed, r_list)
             cands[cam.name] = found[:5]
         options = [[None] + cands.get(n, []) for n in names]
         for combo in itertools.product(*options):
@@ -266,18 +261,12 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
                 start_k = k
                 break
         if start_k is None:
-            images, _ = frames.read(tries[0])
-            pictures = write_acquisition_diagnostics(out / "vent_diagnostics", images, radii, tries[0])
             summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, {}, None,
                              notes + [f"the vent was not found at frame sets {tries[:5]}{'...' if len(tries) > 5 else ''}: "
                                       "give its size (--vent-radius-px, or --vent-diameter with --range) or a hint "
-                                      "position, or a --start frame where it is clearly visible; the candidates "
-                                      f"each camera offered at frame set {tries[0]} are drawn in "
-                                      f"{', '.join(str(p) for p in pictures)}"], t_start,
+                                      "position, or a --start frame where it is clearly visible"], t_start,
                              failed=True)
-            summary["diagnostics"] = [str(p) for p in pictures]
-            write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
-            return summary
+            return _failed_with_pictures(summary, out, frames.read(tries[0])[0], radii, tries[0])
         for name, (_, r) in acquired.items():
             radius_used[name] = r
         # a camera that had no consistent candidate takes the others' radius scaled by focal length
@@ -367,12 +356,19 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
                          notes, t_start, polarity=polarity)
         if summary["frames_ok"] == 0:   # what acquisition took for the vent was not one: say what it saw
-            images, _ = frames.read(start_k)
-            pictures = write_acquisition_diagnostics(out / "vent_diagnostics", images, radii, start_k)
-            summary["status"], summary["diagnostics"] = "failed", [str(p) for p in pictures]
-            summary["notes"].append(f"no frame set gave a point: the candidates each camera offered at frame set "
-                                    f"{start_k} are drawn in {', '.join(str(p) for p in pictures)}")
-            write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
+            summary["notes"].append("no frame set gave a point")
+            summary = _failed_with_pictures(summary, out, frames.read(start_k)[0], radii, start_k)
+    return summary
+
+
+def _failed_with_pictures(summary: dict, out: Path, images: dict, radii: dict | None, frame_set: int) -> dict:
+    """The summary of a run that found no vent, failed, with the pictures of what acquisition
+    saw at `frame_set` named in it (rewritten)."""
+    pictures = write_acquisition_diagnostics(out / "vent_diagnostics", images, radii, frame_set)
+    summary["status"], summary["diagnostics"] = "failed", [str(p) for p in pictures]
+    summary["notes"].append(f"the candidates each camera offered at frame set {frame_set} are drawn in "
+                            f"{', '.join(str(p) for p in pictures)}")
+    write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
     return summary
 
 

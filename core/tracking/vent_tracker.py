@@ -317,7 +317,8 @@ def measure(image: np.ndarray, centre, radius: float, half: int) -> Peak | None:
 
 def acquire_near(image: np.ndarray, hint, radii: list[float] | None = None, k: int = 5) -> list[Peak]:
     """acquire() within a window around a hint (a click near the vent): an eighth of the
-    image's larger side each way; the candidates within their radius of the hint first."""
+    image's larger side each way; only the candidates within their radius of the hint where
+    there are any."""
     H, W = image.shape[:2]
     reach = max(H, W) // 8
     cx, cy = int(round(hint[0])), int(round(hint[1]))
@@ -326,7 +327,6 @@ def acquire_near(image: np.ndarray, hint, radii: list[float] | None = None, k: i
     found = acquire(image[y0:y1, x0:x1], radii, k)
     for p in found:
         p.uv = p.uv + np.array([x0, y0], float)
-    # the click wins: a candidate within its own radius of the hint before any farther one
-    # (otherwise in acquisition order)
+    # the click wins over any candidate farther than the vent's own radius from it
     near = [p for p in found if np.hypot(*(p.uv - np.asarray(hint, float))) <= p.radius]
-    return near + [p for p in found if not any(p is q for q in near)]
+    return near or found
