@@ -55,6 +55,7 @@ import numpy as np
 
 from ..geometry.camera import Camera
 from ..errors import InputError
+from .hints import GUIDED, MANUAL
 
 OK = "ok"
 NO_RED = "no red panel"
@@ -400,8 +401,26 @@ def washed_out_on_panels(rgb: np.ndarray, panels: list[Panel]) -> tuple[int, str
 
 def canopy_twist_deg(red: Panel, green: Panel) -> float:
     """The direction from the green centroid to the red one, degrees in (-180, 180]."""
-    v = red.centroid - green.centroid
+    return twist_between(red.centroid, green.centroid)
+
+
+def twist_between(first_xy, second_xy) -> float:
+    """The direction from the second panel's centre to the first's (undistorted normalized
+    coordinates), degrees in (-180, 180]."""
+    v = np.asarray(first_xy, float) - np.asarray(second_xy, float)
     return wrap_deg(math.degrees(math.atan2(v[1], v[0])))
+
+
+def canopy_measurement(status: str, first_xy, second_xy, cam: Camera, trailing_distance_m: float,
+                       **panels) -> CanopyMeasurement:
+    """The canopy's centre (the midpoint of the panels' centres, in pixels through the
+    distorted camera and in metres at the trailing distance) and twist from the two panels'
+    centres (undistorted normalized coordinates); `panels`: the red/green Panels and the
+    saturated count to keep with it."""
+    c = 0.5 * (np.asarray(first_xy, float) + np.asarray(second_xy, float))
+    uv = cam.normalized_to_pixels(cam.distort_normalized(c))
+    return CanopyMeasurement(status, float(uv[0]), float(uv[1]), float(trailing_distance_m * c[0]),
+                             float(trailing_distance_m * c[1]), twist_between(first_xy, second_xy), **panels)
 
 
 def wrap_deg(a: float) -> float:
@@ -435,7 +454,7 @@ class CanopyMeasurement:
     @property
     def measured(self) -> bool:
         """Values present: measured, or guided or measured by hand (core.tracking.hints)."""
-        return self.status in (OK, "guided", "manual")
+        return self.status in (OK, GUIDED, MANUAL)
 
     def flagged(self, status: str, detail: str = "") -> "CanopyMeasurement":
         """The same frame flagged: values cleared."""
@@ -465,10 +484,8 @@ def measure_frame(frame: np.ndarray, maps: UndistortionMaps, trailing_distance_m
         return CanopyMeasurement(f"no {second} panel", red=replace(red, mask=None))
     sat, where = washed_out_on_panels(rgb, [red, green])
     red, green = replace(red, mask=None), replace(green, mask=None)   # a take's worth of masks is too much to keep
-    c = 0.5 * (red.centroid + green.centroid)
-    uv = cam.normalized_to_pixels(cam.distort_normalized(c))
-    m = CanopyMeasurement(OK, float(uv[0]), float(uv[1]), float(trailing_distance_m * c[0]),
-                          float(trailing_distance_m * c[1]), canopy_twist_deg(red, green), red, green, sat)
+    m = canopy_measurement(OK, red.centroid, green.centroid, cam, trailing_distance_m, red=red, green=green,
+                           saturated_px=sat)
     if red.at_edge or green.at_edge:
         return m.flagged(AT_EDGE, ", ".join(p.colour for p in (red, green) if p.at_edge))
     if sat:
@@ -494,13 +511,9 @@ def manual_measurement(uv_first, uv_second, maps: UndistortionMaps, trailing_dis
                        status: str) -> CanopyMeasurement:
     """The centre and twist from two hand-marked panel centres (pixels)."""
     cam = maps.camera
-    first = cam.undistort_normalized(cam.pixels_to_normalized(np.asarray(uv_first, float)))
-    second = cam.undistort_normalized(cam.pixels_to_normalized(np.asarray(uv_second, float)))
-    c = 0.5 * (first + second)
-    uv = cam.normalized_to_pixels(cam.distort_normalized(c))
-    v = first - second
-    return CanopyMeasurement(status, float(uv[0]), float(uv[1]), float(trailing_distance_m * c[0]),
-                             float(trailing_distance_m * c[1]), wrap_deg(math.degrees(math.atan2(v[1], v[0]))))
+    first, second = (cam.undistort_normalized(cam.pixels_to_normalized(np.asarray(p, float)))
+                     for p in (uv_first, uv_second))
+    return canopy_measurement(status, first, second, cam, trailing_distance_m)
 
 
 # ---- over the take ----------------------------------------------------------------------------

@@ -146,9 +146,13 @@ def run_canopy_relative(take, *, camera: str | None = None, trailing_distance_m:
                     results[k] = replace(again, status=GUIDED)
     summary = _write(take, name, D, tb, results, t_start, panels)
     if summary["frames_measured"] == 0:   # nothing measured: fail, and show what the search saw
-        k = next((k for k in range(n // 2, n) if read(k)[0] is not None), None)
-        if k is not None:
-            picture = write_panel_diagnostics(take.paths.tracks / "canopy_relative_diagnostics", read(k)[0],
+        k, frame = None, None
+        for k in range(n // 2, n):          # the first readable frame from the middle on, read once
+            frame = read(k)[0]
+            if frame is not None:
+                break
+        if frame is not None:
+            picture = write_panel_diagnostics(take.paths.tracks / "canopy_relative_diagnostics", frame,
                                               src.full_scale, panels, k)
             summary["diagnostics"] = [str(picture)]
             summary["notes"].append(f"no frame set was measured: the {panels[0]} and {panels[1]} panel search at "
