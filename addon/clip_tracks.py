@@ -72,21 +72,28 @@ def clip_track_observations(scene: bpy.types.Scene, rig, n_frames: int) -> dict[
     """Per track name, (n_frames, V, 2) OpenCV pixel positions in the rig's camera order: the
     enabled markers of the tracks of that name in each camera's clip (the clip's camera
     tracking object), NaN where a camera has no enabled marker at that frame set."""
-    clips = take_clips(scene)
     out: dict[str, np.ndarray] = {}
+    for v, cam, track, sets, uv in _enabled_markers(scene, rig, n_frames, size=lambda clip, cam: cam.size):
+        out.setdefault(track.name, np.full((n_frames, len(rig), 2), np.nan))[sets, v] = uv
+    return out
+
+
+def _enabled_markers(scene, rig, n_frames: int, size):
+    """Per camera of the rig with a clip and per track of that clip with enabled markers on
+    frame sets 0..n_frames-1: (camera index, camera, track, frame sets, OpenCV pixels), the
+    pixels over the footage size size(clip, camera) gives."""
+    clips = take_clips(scene)
     for v, cam in enumerate(rig):
         clip = clips.get(cam.name)
         if clip is None:
             continue
+        width, height = size(clip, cam)
         for track in clip.tracking.tracks:
             frames, co, muted = _markers(track)
             sets = clip_to_scene_frame(clip, frames)
             keep = ~muted & (sets >= 0) & (sets < n_frames)
-            if not keep.any():
-                continue
-            uv = out.setdefault(track.name, np.full((n_frames, len(rig), 2), np.nan))
-            uv[sets[keep], v] = normalized_to_pixels(co[keep], cam.width, cam.height)
-    return out
+            if keep.any():
+                yield v, cam, track, sets[keep], normalized_to_pixels(co[keep], width, height)
 
 
 def _write_track(clip: bpy.types.MovieClip, name: str, clip_frames: np.ndarray, xy: np.ndarray,
@@ -191,23 +198,12 @@ def clip_marker_hints(scene, take, targets) -> list:
     the measurement), else where to look."""
     from ..core.tracking.hints import Hint
 
-    clips = take_clips(scene)
-    n = take.time_base.n_sets
     hints = []
-    for cam in take.rig:
-        clip = clips.get(cam.name)
-        if clip is None:
-            continue
-        width, height = _footage_size(scene, cam.name, clip)
-        for track in clip.tracking.tracks:
-            if track.name not in targets:
-                continue
-            frames, co, muted = _markers(track)
-            sets = clip_to_scene_frame(clip, frames)
-            keep = ~muted & (sets >= 0) & (sets < n)
-            uv = normalized_to_pixels(co[keep], width, height)
+    for _, cam, track, sets, uv in _enabled_markers(scene, take.rig, take.time_base.n_sets,
+                                                    size=lambda clip, cam: _footage_size(scene, cam.name, clip)):
+        if track.name in targets:
             hints += [Hint(int(k), cam.name, track.name, float(p[0]), float(p[1]), bool(track.lock))
-                      for k, p in zip(sets[keep], uv)]
+                      for k, p in zip(sets, uv)]
     return hints
 
 

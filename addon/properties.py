@@ -148,17 +148,16 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
             config["start"] = start
         return config
 
-    def system_config(self, scene=None, take=None) -> dict:
+    def system_config(self, scene, take) -> dict:
         """The track-system job's config: the panel's gate is the vent's (1 px default); ground
         cameras' pointing noise needs more. Clip tracks named canopy and payload are hand
         markers (addon.clip_tracks.clip_marker_hints)."""
         config = {"middle": self.start_frame if self.start_frame >= 0 else None,
                   "max_reproj_px": max(float(self.max_reproj_px), 3.0), "body_contrast": self.body_contrast,
                   "scoring": {"canopy_centre": self.canopy_centre}}
-        if scene is not None and take is not None:
-            from .clip_tracks import hints_file_for
+        from .clip_tracks import hints_file_for
 
-            config["hints"] = hints_file_for(scene, take, ("canopy", "payload"), "track-system")
+        config["hints"] = hints_file_for(scene, take, ("canopy", "payload"), "track-system")
         return config
 
     def canopy_relative_config(self, scene, take) -> dict:
