@@ -6,37 +6,30 @@ import argparse
 from ...core.errors import InputError
 
 
+# name -> (module under core/bench, its entry): each prints its own table
+BENCHES = {
+    "reconstruct": ("reconstruct_bench", "main_bench"),
+    "cpd": ("cpd_bench", "main_bench"),
+    "velocity": ("velocity_accuracy", "main"),
+    "fea-read": ("fea_read_bench", "main_bench"),
+    "fea-align": ("fea_align_bench", "main_bench"),
+    "gui": ("gui_bench", "main_bench"),
+    "flat-field": ("flat_field_matching", "main_bench"),
+    "keys": None,
+}
+
+
 def cmd_bench(args) -> int:
-    names = ("reconstruct", "cpd", "velocity", "fea-read", "keys", "gui", "flat-field")
-    if not args.bench_args or args.bench_args[0] not in names:
-        raise InputError("name the benchmark: `bench reconstruct [OPTIONS]`, `bench cpd [OPTIONS]`, "
-                         "`bench velocity TAKE [OPTIONS]`, `bench fea-read [OPTIONS]`, `bench keys`, "
-                         "`bench gui [OPTIONS]` or `bench flat-field TAKE [OPTIONS]`")
-    if args.bench_args[0] == "gui":
-        from ...core.bench.gui_bench import main_bench as gui_bench
-
-        return gui_bench(args.bench_args[1:])
-    if args.bench_args[0] == "keys":
+    name = args.bench_args[0] if args.bench_args else None
+    if name not in BENCHES:
+        raise InputError("name the benchmark: " + ", ".join(f"`bench {n}`" for n in BENCHES)
+                         + " (each with --help)")
+    if name == "keys":
         return _bench_keys(args.bench_args[1:])
-    if args.bench_args[0] == "flat-field":
-        from ...core.bench.flat_field_matching import main_bench as flat_field_bench
+    import importlib
 
-        return flat_field_bench(args.bench_args[1:])
-    if args.bench_args[0] == "cpd":
-        from ...core.bench.cpd_bench import main_bench as cpd_bench
-
-        return cpd_bench(args.bench_args[1:])
-    if args.bench_args[0] == "fea-read":
-        from ...core.bench.fea_read_bench import main_bench as fea_read_bench
-
-        return fea_read_bench(args.bench_args[1:])
-    if args.bench_args[0] == "velocity":
-        from ...core.bench.velocity_accuracy import main as velocity_bench
-
-        return velocity_bench(args.bench_args[1:])
-    from ...core.bench.reconstruct_bench import main_bench
-
-    return main_bench(args.bench_args[1:])
+    module, entry = BENCHES[name]
+    return getattr(importlib.import_module(f"...core.bench.{module}", __package__), entry)(args.bench_args[1:])
 
 
 def _bench_keys(argv: list[str]) -> int:
@@ -54,9 +47,7 @@ def _bench_keys(argv: list[str]) -> int:
 
 
 def add_parser(sub) -> None:
-    bench = sub.add_parser("bench", help="benchmarks that print tables (bench reconstruct --help; bench cpd --help; "
-                                               "bench velocity --help; bench fea-read --help; bench keys; "
-                                               "bench gui --help; bench flat-field --help)")
-    bench.add_argument("bench_args", nargs=argparse.REMAINDER,
-                       metavar="reconstruct|cpd|velocity|fea-read|keys|gui|flat-field [OPTIONS]")
+    bench = sub.add_parser("bench", help="benchmarks that print tables (bench NAME --help: "
+                                         + "; ".join(BENCHES) + ")")
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="|".join(BENCHES) + " [OPTIONS]")
     bench.set_defaults(func=cmd_bench)

@@ -11,7 +11,9 @@ R_wv Rvec(swing) Rz(twist) about the line confluence (checked against truth/cano
 series that matches the take exactly; the alignment error is then well defined); --fea FILE
 with one mesh in the canopy frame (e.g. the DGB canopy at scale 1: it differs from the breathing
 canopy by up to +-3 % in radius, so its "true" placement, the confluence frame, is only
-nominal). Per frame set and option set (align axis / icp with pool, axial anchor, cloud kind)
+nominal). --fea is required and the pivot defaults to the vent track's, as `fea` runs: the
+truth-assisted inputs (--fea truth, --pivot truth) are chosen by name, and the table's header
+labels them TRUTH-ASSISTED. Per frame set and option set (align axis / icp with pool, axial anchor, cloud kind)
 it runs fea_job.align_frames, the code `fea` runs, and reports:
 
     axis error      angle between the aligned FEA axis and the true canopy axis (deg)
@@ -104,7 +106,7 @@ def _inflate(mesh, offset):
     return SurfaceMesh(vertices=mesh.vertices + offset * mesh.vertex_normals(), triangles=mesh.triangles)
 
 
-def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, options=None, kind="triplet",
+def measure(root, *, frames, fea, pivot=None, units="m", offset=0.05, options=None, kind="triplet",
             align_kind=None) -> dict:
     """Figures per option set: {name: {"frames": {k: {...}}, "summary": {...}}}."""
     from ..reconstruction.cloud_store import frame_file, read_frame_clouds
@@ -120,7 +122,15 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
         raise InputError("the take has no vent track", path=TakePaths.of(root).tracks,
                          fix=f"run `bin/chutescope track {root} --target vent`")
     vents = {int(k): track.xyz_smooth[i] for i, k in enumerate(track.frame)}
-    piv = np.asarray(pivot if pivot is not None else truth.confluence, float)
+    if pivot is None:
+        if track_pivot is None:
+            raise InputError("the vent track has no pivot", path=TakePaths.of(root).tracks,
+                             fix="give --pivot X,Y,Z (the line confluence) or --pivot truth")
+        piv, pivot_source = np.asarray(track_pivot, float), "tracked (the vent track's pivot, as `fea` uses it)"
+    elif isinstance(pivot, str) and pivot == "truth":
+        piv, pivot_source = truth.confluence, "TRUTH-ASSISTED: the true line confluence"
+    else:
+        piv, pivot_source = np.asarray(pivot, float), "given"
     rig, rig_source = reconstruction_rig(root)
     clouds = TakePaths.of(root).clouds
     frames = [k for k in frames if frame_file(clouds, k).is_file() and k in truth.motion]
@@ -188,8 +198,9 @@ def measure(root, *, frames, pivot=None, fea="truth", units="m", offset=0.05, op
             per.setdefault("_seconds", {})[off] = seconds
         seconds = per.pop("_seconds")
         results[name] = {"frames": per, "summary": _summary(per, offset), "seconds": seconds}
-    return {"frames": [k for k in order if k in targets], "pivot": piv.tolist(), "weights": rig_source,
-            "results": results}
+    return {"frames": [k for k in order if k in targets], "pivot": piv.tolist(), "pivot_source": pivot_source,
+            "fea_source": ("TRUTH-ASSISTED: each frame set's own true canopy" if fea == "truth" else f"the mesh {fea}"),
+            "weights": rig_source, "results": results}
 
 
 def _summary(per: dict, offset: float) -> dict:
@@ -238,9 +249,10 @@ def main_bench(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="chutescope bench fea-align", description=__doc__.split("\n\n")[0])
     ap.add_argument("take", help="a synthetic uplook take with clouds and a vent track")
     ap.add_argument("--frames", default="0:99", help="frame sets, e.g. 0:99 or 0:99:5 or 3,7 (default 0:99)")
-    ap.add_argument("--pivot", help="x,y,z of the axis pivot (default: the true line confluence)")
-    ap.add_argument("--fea", default="truth", help="'truth' (each frame's own true canopy) or a mesh file "
-                                                  "in the canopy frame")
+    ap.add_argument("--pivot", help="x,y,z of the axis pivot, or 'truth' (the true line confluence: a "
+                                    "truth-assisted figure); default: the vent track's pivot, as `fea` uses it")
+    ap.add_argument("--fea", required=True, help="a mesh file in the canopy frame (as `fea --mesh` reads it), or "
+                                                 "'truth' (each frame set's own true canopy: a truth-assisted figure)")
     ap.add_argument("--units", default="m")
     ap.add_argument("--offset", type=float, default=0.05, help="injected normal offset of the FEA surface (m)")
     ap.add_argument("--options", default="axis,icp-pool0,icp-pool5,icp-pool5-vent",
@@ -254,11 +266,11 @@ def main_bench(argv=None) -> int:
     except KeyError as e:
         print(f"unknown option set {e}; choose from {', '.join(OPTION_SETS)}", file=sys.stderr)
         return 2
-    pivot = [float(x) for x in a.pivot.split(",")] if a.pivot else None
+    pivot = a.pivot if a.pivot in (None, "truth") else [float(x) for x in a.pivot.split(",")]
     m = measure(Path(a.take), frames=_frames(a.frames), pivot=pivot, fea=a.fea, units=a.units, offset=a.offset,
                 options=opts, kind=a.kind, align_kind=a.align_kind)
-    print(f"{len(m['frames'])} frame sets, pivot {np.round(m['pivot'], 4).tolist()}, weights: {m['weights']}, "
-          f"FEA {a.fea}, injected offset {a.offset:+.3f} m")
+    print(f"{len(m['frames'])} frame sets, weights: {m['weights']}, injected offset {a.offset:+.3f} m\n"
+          f"pivot {np.round(m['pivot'], 4).tolist()}: {m['pivot_source']}\nFEA: {m['fea_source']}")
     print(f"{'option set':22s} {'n':>3s} {'fail':>4s} {'axis° med/max':>15s} {'vent cm med/p90/max':>21s} "
           f"{'ok':>5s} {'offset cm':>10s} {'inj cm':>7s} {'Δ cm (min..max)':>22s} {'Δ≤1cm':>6s} "
           f"{'σ cm':>5s} {'mean Δ cm':>9s} {'s':>5s}")
