@@ -93,13 +93,15 @@ def _print_canopy_products(s: dict) -> None:
             print(f"  tilt: RMS {t['rms_deg']:.3f} deg, max |error| {t['max_abs_deg']:.3f} deg "
                   f"(within 0.2 deg: {100 * t['within_0.2_deg']:.0f} %)")
         for method, v in truth.get("velocity", {}).items():
-            if v.get("pairs"):
-                line = (f"  velocity {method}: RMS error {v['rms_error_m_s']:.3f} m/s "
-                        f"(true median speed {v['true_median_speed_m_s']:.3f} m/s, {v['points']} points)")
-                if "rel_rms_error_m_s" in v:
-                    line += (f"; vent subtracted: median speed {v['rel_median_speed_m_s']:.3f} m/s "
-                             f"(true {v['rel_true_median_speed_m_s']:.3f}), RMS error {v['rel_rms_error_m_s']:.3f} m/s")
-                print(line)
+            for scope, e in (("all points", v), (f"within {v.get('near_surface', {}).get('within_m', 0.5)} m of "
+                                                 "the true surface", v.get("near_surface", {}))):
+                if e.get("points"):
+                    line = (f"  velocity {method}, {scope}: RMS error {e['rms_error_m_s']:.3f} m/s "
+                            f"(true median speed {e['true_median_speed_m_s']:.3f} m/s, {e['points']} points)")
+                    if "rel_rms_error_m_s" in e:
+                        line += (f"; vent subtracted: median speed {e['rel_median_speed_m_s']:.3f} m/s "
+                                 f"(true {e['rel_true_median_speed_m_s']:.3f}), RMS error {e['rel_rms_error_m_s']:.3f} m/s")
+                    print(line)
         sk = truth.get("skirt", {})
         if sk.get("n"):
             print(f"  skirt diameter: RMS error {sk['diameter_rms_error_m']:.3f} m (mean {sk['diameter_mean_error_m']:+.3f})")

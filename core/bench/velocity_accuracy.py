@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None, help="camera for KLT (default: the first)")
     p.add_argument("--cloud", choices=("pairwise", "triplet"), default="pairwise")
     p.add_argument("--depth-mad", type=float, default=3.0, help="prethreshold half-width in robust sigmas")
-    p.add_argument("--surface-tol", type=float, default=1.0, help="score points within this distance (m)")
+    p.add_argument("--surface-tol", type=float, default=float("inf"),
+                   help="score only the points within this distance of the true surface (m; default: every point)")
     p.add_argument("--max-points", type=int, default=2000, help="CPD source points")
     p.add_argument("--beta", type=float, help="CPD kernel width (default: cpd_velocity's)")
     p.add_argument("--lam", type=float, help="CPD regularization weight (default: cpd_velocity's)")
@@ -184,7 +185,9 @@ def render_table(report: dict) -> str:
     lines = [f"take {report['take']}  cloud {report['cloud']}  frames {report['start']}..{report['stop']}  "
              f"KLT camera {report['camera']}",
              f"true vent speed (rig X-Y): mean {report['vent_speed_mean_m_s']:.2f} m/s; prethreshold keeps "
-             f"{report['mean_points']:.0f} points per frame",
+             f"{report['mean_points']:.0f} points per frame; scored: "
+             + ("every point" if not np.isfinite(report["surface_tol_m"])
+                else f"the points within {report['surface_tol_m']:g} m of the true surface (--surface-tol)"),
              "",
              f"{'method':28s} {'pairs':>5s} {'points':>7s} {'true rms':>9s} {'local rms':>9s} {'err rms':>8s} "
              f"{'err med':>8s} {'err/true':>8s} {'err/local':>9s} {'s/pair':>7s}"]
@@ -227,7 +230,7 @@ def run(args) -> dict:
     klt = [p["klt"] for p in pairs if "klt" in p]
     rejected = {r: sum(x["rejected"][r] for x in klt) for r in (klt[0]["rejected"] if klt else {})}
     return {"take": str(take.root), "cloud": args.cloud, "start": args.start, "stop": args.start + args.pairs,
-            "camera": args.camera or take.camera_names[0], "dt_s": float(np.mean([p["dt_s"] for p in pairs])),
+            "camera": args.camera or take.camera_names[0], "surface_tol_m": args.surface_tol, "dt_s": float(np.mean([p["dt_s"] for p in pairs])),
             "vent_speed_mean_m_s": float(np.mean([p["vent_speed_xy_m_s"] for p in pairs])),
             "mean_points": float(np.mean([p["n_a"] for p in pairs])),
             "klt_fb_px": float(np.median([x["median_fb_error_px"] for x in klt])) if klt else float("nan"),

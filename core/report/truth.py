@@ -98,7 +98,20 @@ def truth_tilt_table(t: dict) -> tuple[dict | None, list, dict]:
 
 
 _VEL_SAID = {"pairs", "points", "rms_error_m_s", "median_error_m_s", "true_median_speed_m_s", "rel_rms_error_m_s",
-             "rel_median_speed_m_s", "rel_true_median_speed_m_s"}
+             "rel_median_speed_m_s", "rel_true_median_speed_m_s", "near_surface", "within_m"}
+
+
+def _velocity_row(label: str, e: dict) -> dict:
+    ms = lambda x: fmt(finite_or_none(x), 3, "m/s")  # noqa: E731
+    rms, true = finite_or_none(e.get("rms_error_m_s")), finite_or_none(e.get("true_median_speed_m_s"))
+    ratio = 100 * rms / true if rms is not None and true else None
+    return {"label": label,
+            "cells": [f"{e.get('pairs')} ({fmt(e.get('points'))})", ms(true), ms(rms),
+                      ms(e.get("median_error_m_s")), "—" if ratio is None else f"{ratio:.0f} %",
+                      f"{fmt(finite_or_none(e.get('rel_median_speed_m_s')), 3)} / "
+                      f"{fmt(finite_or_none(e.get('rel_true_median_speed_m_s')), 3)} m/s",
+                      ms(e.get("rel_rms_error_m_s"))],
+            "warn": [4] if ratio is not None and ratio > 100 else []}
 
 
 def truth_velocity_table(v: dict) -> tuple[dict | None, dict]:
@@ -107,7 +120,6 @@ def truth_velocity_table(v: dict) -> tuple[dict | None, dict]:
     if v.get("error"):
         return {"title": "Surface velocities", "error": str(v["error"])}, {}
     rows, rest = [], {}
-    ms = lambda x: fmt(finite_or_none(x), 3, "m/s")  # noqa: E731
     for method, e in v.items():
         if not isinstance(e, dict):
             rest[method] = e
@@ -118,19 +130,16 @@ def truth_velocity_table(v: dict) -> tuple[dict | None, dict]:
         if not e.get("pairs"):
             rows.append({"label": method.upper(), "cells": ["0"] + ["—"] * 6, "warn": []})
             continue
-        rms, true = finite_or_none(e.get("rms_error_m_s")), finite_or_none(e.get("true_median_speed_m_s"))
-        ratio = 100 * rms / true if rms is not None and true else None
-        rows.append({"label": method.upper(),
-                     "cells": [f"{e.get('pairs')} ({fmt(e.get('points'))})", ms(true), ms(rms),
-                               ms(e.get("median_error_m_s")), "—" if ratio is None else f"{ratio:.0f} %",
-                               f"{fmt(finite_or_none(e.get('rel_median_speed_m_s')), 3)} / "
-                               f"{fmt(finite_or_none(e.get('rel_true_median_speed_m_s')), 3)} m/s",
-                               ms(e.get("rel_rms_error_m_s"))],
-                     "warn": [4] if ratio is not None and ratio > 100 else []})
+        rows.append(_velocity_row(f"{method.upper()}, all points", e))
+        near = e.get("near_surface")
+        if isinstance(near, dict) and near.get("points"):
+            rows.append(_velocity_row(f"{method.upper()}, within {near.get('within_m', 0.5):g} m of the surface", near))
     if not rows:
         return None, rest
     notes = ["Error: |measured − true| in-plane velocity of each tracked point against the fabric point nearest it "
              "(core/synth/surface_truth.py); vent subtracted: both relative to the (measured / true) vent. "
+             "Every tracked point is scored (points on the lines and gross depth errors included); the second row "
+             "of each method keeps only the points near the true surface. "
              "The issue sets no target for the velocities."]
     if any(r.get("warn") for r in rows):
         notes.append("Highlighted: an RMS error larger than the true median speed itself — that method's field is "

@@ -9,6 +9,8 @@
   of the fabric point nearest each point (core/synth/surface_truth.py), the in-plane part for
   in-plane fields; with the vent velocity subtracted, against the true motion relative to the
   true vent, and beside it the raw speeds, so the share the subtraction removes is visible;
+  every point the method gave a velocity is scored (lines and gross depth errors included), and
+  the points within 0.5 m of the true surface again as a second row ("near_surface");
 * skirt: the diameter against the mean diameter of the true skirt ring about the true axis.
 
 Frame set k is matched to truth slot round(time_s * fps) (equal to k without dropped frames).
@@ -83,7 +85,12 @@ def tilt_accuracy(root: Path, products: Path) -> dict:
             "max_abs_deg": float(np.abs(e).max()), "within_0.2_deg": float((np.abs(e) <= 0.2).mean())}
 
 
+NEAR_SURFACE_M = 0.5   # the second row's subset: points on the canopy (not lines, not gross depth errors)
+
+
 def velocity_accuracy(root: Path, products: Path) -> dict:
+    """Per method: the errors of every point the method gave a velocity (the headline keys), and
+    under "near_surface" the same for the points within NEAR_SURFACE_M of the true surface."""
     from .surface_truth import true_surface_velocity, true_vent_velocity
 
     fps, n_slots = _slots(root)
@@ -92,7 +99,7 @@ def velocity_accuracy(root: Path, products: Path) -> dict:
         table = products / f"velocity_{method}.csv"
         if not table.is_file():
             continue
-        err, err_rel, speed_true, speed_rel_true, speed_rel, n = [], [], [], [], [], 0
+        scored = {"all": _VelocityErrors(), "near_surface": _VelocityErrors()}
         for r in _rows(table):
             k = int(r["frame"])
             f = products / "velocity" / f"{method}_{k:06d}.npz"
@@ -107,33 +114,48 @@ def velocity_accuracy(root: Path, products: Path) -> dict:
             if not ok.any():
                 continue
             v_true, dist = true_surface_velocity(root, s, d["positions"][ok], dt_frames=span)
-            on = dist < 0.5   # points on the canopy (not lines, not gross depth errors)
-            v, v_true = d["velocity"][ok][on], v_true[on]
             normal = d["plane_normal"] if np.all(np.isfinite(d["plane_normal"])) else None
             v_true_in = _in_plane(v_true, normal)
-            err.append(np.linalg.norm(v - v_true_in, axis=1))
-            speed_true.append(np.linalg.norm(v_true_in, axis=1))
-            if np.all(np.isfinite(d["vent_velocity"])):
-                vent_true = _in_plane(true_vent_velocity(root, s, dt_frames=span), normal)
-                rel = d["velocity_rel"][ok][on]
-                err_rel.append(np.linalg.norm(rel - (v_true_in - vent_true), axis=1))
-                speed_rel_true.append(np.linalg.norm(v_true_in - vent_true, axis=1))
-                speed_rel.append(np.linalg.norm(rel, axis=1))
-            n += 1
-        if not n:
-            out[method] = {"pairs": 0}
-            continue
-        cat = np.concatenate
-        e = cat(err)
-        res = {"pairs": n, "points": int(len(e)), "rms_error_m_s": float(np.sqrt(np.mean(e ** 2))),
-               "median_error_m_s": float(np.median(e)), "true_median_speed_m_s": float(np.median(cat(speed_true)))}
-        if err_rel:
-            er = cat(err_rel)
-            res.update({"rel_rms_error_m_s": float(np.sqrt(np.mean(er ** 2))),
-                        "rel_median_speed_m_s": float(np.median(cat(speed_rel))),
-                        "rel_true_median_speed_m_s": float(np.median(cat(speed_rel_true)))})
+            vent_true = (_in_plane(true_vent_velocity(root, s, dt_frames=span), normal)
+                         if np.all(np.isfinite(d["vent_velocity"])) else None)
+            for name, sel in (("all", np.ones(len(dist), bool)), ("near_surface", dist < NEAR_SURFACE_M)):
+                scored[name].add(d["velocity"][ok][sel], v_true_in[sel],
+                                 None if vent_true is None else d["velocity_rel"][ok][sel], vent_true)
+        res = scored["all"].summary()
+        if res["pairs"]:
+            res["near_surface"] = dict(scored["near_surface"].summary(), within_m=NEAR_SURFACE_M)
         out[method] = res
     return out
+
+
+class _VelocityErrors:
+    """Error norms of one subset of points, pooled over the pairs."""
+
+    def __init__(self):
+        self.err, self.err_rel, self.speed_true, self.speed_rel_true, self.speed_rel, self.pairs = [], [], [], [], [], 0
+
+    def add(self, v, v_true, rel, vent_true):
+        self.pairs += 1
+        self.err.append(np.linalg.norm(v - v_true, axis=1))
+        self.speed_true.append(np.linalg.norm(v_true, axis=1))
+        if vent_true is not None:
+            self.err_rel.append(np.linalg.norm(rel - (v_true - vent_true), axis=1))
+            self.speed_rel_true.append(np.linalg.norm(v_true - vent_true, axis=1))
+            self.speed_rel.append(np.linalg.norm(rel, axis=1))
+
+    def summary(self) -> dict:
+        cat = np.concatenate
+        e = cat(self.err) if self.err else np.zeros(0)
+        if not self.pairs or not len(e):
+            return {"pairs": self.pairs, "points": 0}
+        res = {"pairs": self.pairs, "points": int(len(e)), "rms_error_m_s": float(np.sqrt(np.mean(e ** 2))),
+               "median_error_m_s": float(np.median(e)), "true_median_speed_m_s": float(np.median(cat(self.speed_true)))}
+        er = cat(self.err_rel) if self.err_rel else np.zeros(0)
+        if len(er):
+            res.update({"rel_rms_error_m_s": float(np.sqrt(np.mean(er ** 2))),
+                        "rel_median_speed_m_s": float(np.median(cat(self.speed_rel))),
+                        "rel_true_median_speed_m_s": float(np.median(cat(self.speed_rel_true)))})
+        return res
 
 
 def _in_plane(v: np.ndarray, normal: np.ndarray | None) -> np.ndarray:

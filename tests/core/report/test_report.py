@@ -433,7 +433,9 @@ TRUTH_BLOCK = {   # as core/synth/products_truth.py writes it (numbers of the 12
     "tilt": {"n": 98, "rms_deg": 0.0051, "mean_deg": 0.0036, "max_abs_deg": 0.0117, "within_0.2_deg": 1.0},
     "velocity": {"klt": {"pairs": 93, "points": 19692, "rms_error_m_s": 0.82, "median_error_m_s": 0.43,
                          "true_median_speed_m_s": 7.117, "rel_rms_error_m_s": 0.99, "rel_median_speed_m_s": 3.45,
-                         "rel_true_median_speed_m_s": 3.35},
+                         "rel_true_median_speed_m_s": 3.35,
+                         "near_surface": {"pairs": 93, "points": 18100, "rms_error_m_s": 0.71, "median_error_m_s": 0.40,
+                                          "true_median_speed_m_s": 7.12, "within_m": 0.5}},
                  "cpd": {"pairs": 95, "points": 19911, "rms_error_m_s": 185.85, "median_error_m_s": 85.3,
                          "true_median_speed_m_s": 7.13, "rel_rms_error_m_s": 185.88, "rel_median_speed_m_s": 85.16,
                          "rel_true_median_speed_m_s": 3.37}},
@@ -490,8 +492,11 @@ def test_accuracy_tables_and_badges_come_from_the_truth_block(full_take, tmp_pat
     tilt = tables["Canopy tilt"]["rows"][0]
     assert tilt["cells"][3] == "0.012°" and tilt["verdict"] == "pass"
     vel = {r["label"]: r for r in tables["Surface velocities"]["rows"]}
-    assert vel["CPD"]["cells"][4] == "2607 %" and vel["CPD"]["warn"] == [4]
-    assert vel["KLT"]["cells"][4] == "12 %" and vel["KLT"]["warn"] == []
+    assert vel["CPD, all points"]["cells"][4] == "2607 %" and vel["CPD, all points"]["warn"] == [4]
+    assert vel["KLT, all points"]["cells"][4] == "12 %" and vel["KLT, all points"]["warn"] == []
+    # the surface-near subset is a second row beside every point's, never instead of it
+    assert vel["KLT, within 0.5 m of the surface"]["cells"][:3] == ["93 (18100)", "7.120 m/s", "0.710 m/s"]
+    assert "CPD, within 0.5 m of the surface" not in vel
     assert tables["Skirt"]["rows"][0]["cells"] == ["98", "0.046 m", "+0.032 m", "0.119 m"]
     assert not truth["blocks"] or all("further figures" not in b["title"] for b in truth["blocks"])
     # the badges follow the numbers: a worse tilt fails, a per-frame area within 2 % passes
