@@ -1,0 +1,67 @@
+"""The documentation's front doors: docs/cli.md is the parser's own --help (tools/cli_reference.py)."""
+import importlib.util
+import io
+import os
+import subprocess
+import sys
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[3]
+REGENERATE = "run `python tools/cli_reference.py` to regenerate docs/cli.md"
+
+
+def _tool(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module          # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def cli_reference():
+    return _tool("cli_reference")
+
+
+def _help_in_process(parser, words):
+    """What `chutescope WORDS --help` prints, through parse_args as the command line runs it."""
+    out = io.StringIO()
+    with redirect_stdout(out), pytest.raises(SystemExit) as exit_:
+        parser.parse_args([*words, "--help"])
+    assert exit_.value.code == 0
+    return out.getvalue()
+
+
+def test_cli_reference_matches_help(cli_reference, monkeypatch):
+    doc = (ROOT / "docs" / "cli.md").read_text()
+    in_doc = cli_reference.sections(doc)
+    monkeypatch.setenv("COLUMNS", str(cli_reference.COLUMNS))
+    monkeypatch.setenv("NO_COLOR", "1")
+    parser = cli_reference.build_parser()
+    helps = {words: _help_in_process(parser, words) for words, _ in cli_reference.commands(parser)}
+    assert len(helps) > 20 and ("synth", "uplook") in helps and ("take", "init") in helps   # the walk went down
+    titles = {cli_reference.title(words): text for words, text in helps.items()}
+    stale = sorted(t for t in titles if in_doc.get(t) != titles[t]) + sorted(set(in_doc) - set(titles))
+    assert not stale, f"docs/cli.md differs from --help for {', '.join(stale)}: {REGENERATE}"
+    assert doc == cli_reference.render(helps), f"docs/cli.md's title or contents are stale: {REGENERATE}"
+
+    # what a user sees (bin/chutescope runs `python -m chutescope.cli`) is the in-process text
+    for words in (("track",), ("synth", "uplook")):
+        env = {**os.environ, "COLUMNS": str(cli_reference.COLUMNS), "NO_COLOR": "1"}
+        res = subprocess.run([sys.executable, "-m", "chutescope.cli", *words, "--help"], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        assert res.stdout == helps[words], f"`chutescope {' '.join(words)} --help` differs: {REGENERATE}"
+
+
+def test_cli_reference_check_reports_a_stale_file(cli_reference, tmp_path, capsys):
+    stale = tmp_path / "cli.md"
+    stale.write_text((ROOT / "docs" / "cli.md").read_text().replace("usage: chutescope track", "usage: old"))
+    assert cli_reference.main(["--check", "--output", str(stale)]) == 1
+    out = capsys.readouterr()
+    assert "-usage: old" in out.out and "+usage: chutescope track" in out.out
+    assert "python tools/cli_reference.py" in out.err
+
