@@ -1,4 +1,5 @@
-"""The documentation's front doors: docs/cli.md is the parser's own --help (tools/cli_reference.py)."""
+"""The documentation's front doors: docs/cli.md is the parser's own --help (tools/cli_reference.py),
+and every relative link, anchor and image of README.md and docs/ resolves (tools/doc_links.py)."""
 import importlib.util
 import io
 import os
@@ -24,6 +25,11 @@ def _tool(name):
 @pytest.fixture(scope="module")
 def cli_reference():
     return _tool("cli_reference")
+
+
+@pytest.fixture(scope="module")
+def doc_links():
+    return _tool("doc_links")
 
 
 def _help_in_process(parser, words):
@@ -65,3 +71,29 @@ def test_cli_reference_check_reports_a_stale_file(cli_reference, tmp_path, capsy
     assert "-usage: old" in out.out and "+usage: chutescope track" in out.out
     assert "python tools/cli_reference.py" in out.err
 
+
+def test_links_resolve(doc_links):
+    files = doc_links.markdown_files(ROOT)
+    assert ROOT / "README.md" in files and ROOT / "docs" / "cli.md" in files
+    broken = doc_links.check(ROOT, files)
+    assert not broken, "broken links:\n" + "\n".join(map(str, broken))
+
+
+def test_the_link_checker_catches_broken_links(doc_links, tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "good.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(32))
+    (tmp_path / "docs" / "empty.png").write_bytes(b"")
+    (tmp_path / "docs" / "guide.md").write_text("# Guide\n\n## Two words\n\n## Two words\n")
+    (tmp_path / "README.md").write_text(
+        "# Top\n"
+        "[fine](docs/guide.md#two-words-1) [here](#top) ![ok](docs/good.png) [web](https://example.com/x.md)\n"
+        "[missing file](docs/nowhere.md)\n"
+        "[missing anchor](docs/guide.md#three-words)\n"
+        "![missing picture](docs/gone.png) <img src=\"docs/empty.png\">\n"
+        "```\n[in a fence](docs/fenced.md)\n```\n"
+        "and `[inline code](docs/inline.md)`\n")
+    broken = doc_links.check(tmp_path)
+    got = {(str(b.file), b.line, b.target) for b in broken}
+    assert got == {("README.md", 3, "docs/nowhere.md"), ("README.md", 4, "docs/guide.md#three-words"),
+                   ("README.md", 5, "docs/gone.png"), ("README.md", 5, "docs/empty.png")}, broken
+    assert "README.md:4: docs/guide.md#three-words" in str(next(b for b in broken if b.line == 4))
