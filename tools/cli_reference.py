@@ -74,10 +74,39 @@ def anchor(words: tuple[str, ...]) -> str:
     return title(words).lower().replace(" ", "-")
 
 
+def bench_helps() -> dict[tuple[str, ...], str]:
+    """`bench NAME --help` for each benchmark of cli/commands/bench.py's table: their parsers live
+    in core/bench/ and print their help when asked, as `bench NAME --help` runs them."""
+    import importlib
+    import io
+    from contextlib import redirect_stdout
+
+    from chutescope.cli.commands.bench import BENCHES
+
+    helps = {}
+    for name, spec in BENCHES.items():
+        if spec is None:
+            continue
+        module, entry = spec
+        out = io.StringIO()
+        with redirect_stdout(out):
+            try:
+                getattr(importlib.import_module(f"chutescope.core.bench.{module}"), entry)(["--help"])
+            except SystemExit:
+                pass
+        helps[("bench", name)] = out.getvalue()
+    return helps
+
+
 def help_texts(parser: argparse.ArgumentParser | None = None) -> dict[tuple[str, ...], str]:
-    """Each command's `--help`, as argparse prints it at COLUMNS columns."""
+    """Each command's `--help`, as argparse prints it at COLUMNS columns; the benchmarks' after `bench`."""
     with help_environment():
-        return {words: p.format_help() for words, p in commands(parser or build_parser())}
+        helps = {}
+        for words, p in commands(parser or build_parser()):
+            helps[words] = p.format_help()
+            if words == ("bench",):
+                helps.update(bench_helps())
+        return helps
 
 
 def fence(text: str) -> str:

@@ -41,14 +41,33 @@ def _help_in_process(parser, words):
     return out.getvalue()
 
 
+def _bench_help_in_process(name):
+    """What `chutescope bench NAME --help` prints, through the command line's main()."""
+    from chutescope.cli.main import main
+
+    out = io.StringIO()
+    with redirect_stdout(out), pytest.raises(SystemExit) as exit_:
+        main(["bench", name, "--help"])
+    assert exit_.value.code == 0
+    return out.getvalue()
+
+
+BENCH_NAMES = ("reconstruct", "cpd", "velocity", "fea-read", "fea-align", "gui", "flat-field")
+
+
 def test_cli_reference_matches_help(cli_reference, monkeypatch):
     doc = (ROOT / "docs" / "cli.md").read_text()
     in_doc = cli_reference.sections(doc)
     monkeypatch.setenv("COLUMNS", str(cli_reference.COLUMNS))
     monkeypatch.setenv("NO_COLOR", "1")
     parser = cli_reference.build_parser()
-    helps = {words: _help_in_process(parser, words) for words, _ in cli_reference.commands(parser)}
+    helps = {}
+    for words, _ in cli_reference.commands(parser):
+        helps[words] = _help_in_process(parser, words)
+        if words == ("bench",):     # the benchmarks' parsers are reached through `bench NAME --help`
+            helps.update({("bench", name): _bench_help_in_process(name) for name in BENCH_NAMES})
     assert len(helps) > 20 and ("synth", "uplook") in helps and ("take", "init") in helps   # the walk went down
+    assert ("bench", "fea-align") in helps and "usage: chutescope bench fea-align" in helps[("bench", "fea-align")]
     titles = {cli_reference.title(words): text for words, text in helps.items()}
     stale = sorted(t for t in titles if in_doc.get(t) != titles[t]) + sorted(set(in_doc) - set(titles))
     assert not stale, f"docs/cli.md differs from --help for {', '.join(stale)}: {REGENERATE}"
