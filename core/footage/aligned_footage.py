@@ -34,12 +34,16 @@ class AlignedFootage:
 def _missing_card(width: int, height: int, dtype, channels: int) -> np.ndarray:
     import cv2
 
-    peak = 65535 if dtype == np.uint16 else 255
+    if np.issubdtype(dtype, np.floating):          # EXR: full scale 1.0
+        fill, ink = 0.25, 0.5
+    else:
+        peak = 65535 if dtype == np.uint16 else 255
+        fill, ink = peak // 4, peak // 2
     shape = (height, width) if channels == 1 else (height, width, channels)
-    card = np.full(shape, peak // 4, dtype=dtype)
+    card = np.full(shape, fill, dtype=dtype)
     scale = max(width, height) / 640
     cv2.putText(card, "MISSING", (int(width * 0.25), int(height * 0.55)), cv2.FONT_HERSHEY_SIMPLEX,
-                2 * scale, (peak // 2,) * max(1, channels), max(1, int(3 * scale)))
+                2 * scale, (ink,) * max(1, channels), max(1, int(3 * scale)))
     return card
 
 

@@ -1,8 +1,9 @@
 """Frame sources: one reader for video files and image sequences, random access by index.
 
 Frames come back in their native depth (uint8 or uint16), grayscale (H, W) or colour (H, W, 3)
-in OpenCV's BGR order. A frame that cannot be read raises InputError naming the file and the
-frame; nothing is ever replaced by a neighbouring frame.
+in OpenCV's BGR order; floating-point images (EXR half or float, float TIFF) as float32 in
+0..1, clipped, with full scale 1.0 (core/footage/exr.py). A frame that cannot be read raises
+InputError naming the file and the frame; nothing is ever replaced by a neighbouring frame.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..natural_sort import natural_key
+from . import exr
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".exr")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".mpg", ".mpeg", ".wmv", ".webm")
@@ -44,6 +46,9 @@ class FrameSource:
 
     @property
     def full_scale(self) -> float:
+        """The sample value of full scale: 2**bit_depth - 1, or 1.0 for floating-point frames."""
+        if np.issubdtype(self.dtype, np.floating):
+            return 1.0
         return float(2 ** self.bit_depth - 1)
 
     def __len__(self) -> int:
@@ -115,6 +120,10 @@ class ImageSequenceSource(FrameSource):
         self.height, self.width = first.shape[:2]
         self.dtype = first.dtype
         self.channels = 1 if first.ndim == 2 else first.shape[2]
+        if bit_depth and np.issubdtype(self.dtype, np.floating):
+            raise InputError(f"bit_depth {bit_depth} is for integer samples, but these frames are floating point "
+                             f"(full scale 1.0)", path=self.files[0], camera=camera,
+                             fix="remove bit_depth from the camera in take.toml")
 
     def describe(self, index: int) -> str:
         return str(self.files[index])
@@ -123,7 +132,16 @@ class ImageSequenceSource(FrameSource):
         import cv2
 
         path = self.files[index]
-        frame = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        try:
+            frame = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error as e:
+            if exr.is_exr(path) and exr.codec_is_off(e):
+                raise InputError(f"EXR cannot be read: OpenCV's OpenEXR codec is off in this process "
+                                 f"({exr.codec_off_reason()})", path=path, camera=self.camera, frame=index,
+                                 fix=f"start ChuteScope with {exr.ENV} unset or set to 1, or export the footage "
+                                     f"as 16-bit TIFF or PNG") from None
+            raise InputError(f"image cannot be read ({str(e).strip().splitlines()[-1]})", path=path,
+                             camera=self.camera, frame=index, fix="replace or remove the file") from None
         if frame is None:
             raise InputError("image cannot be read (missing, truncated or not an image)", path=path,
                              camera=self.camera, frame=index, fix="replace or remove the file")
@@ -131,6 +149,8 @@ class ImageSequenceSource(FrameSource):
             frame = frame[:, :, :3]
         if frame.ndim == 3 and frame.shape[2] == 1:
             frame = frame[:, :, 0]
+        if np.issubdtype(frame.dtype, np.floating):
+            frame = exr.unit_float(frame)
         return frame
 
 
