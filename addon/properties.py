@@ -219,11 +219,15 @@ class ChuteScopeProductsState(bpy.types.PropertyGroup):
                                                            "(0 = automatic: 0.25% of the median skirt diameter)")
 
     def job_config(self) -> dict:
-        """The panel as the products job's config: the canopy products' options (automatic ones
-        left out). Raises InputError for a series row without a name or a file."""
+        """The panel as the products job's config: the canopy products' options the panel sets
+        (automatic ones and Velocities on, the default, left out: the job refuses canopy options on
+        takes without clouds, core.jobs.check_products_options). Raises InputError for a series row
+        without a name or a file."""
         from ..core.errors import InputError
 
-        config = {"velocity": bool(self.velocity), "report": bool(self.report)}
+        config = {"report": bool(self.report)}
+        if not self.velocity:
+            config["velocity"] = False
         if self.use_pivot:
             config["pivot"] = [float(v) for v in self.pivot]
         if self.reference_profile.strip():

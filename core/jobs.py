@@ -163,14 +163,57 @@ class ProductsJobConfig(JobOptions):
     system: dict | None = None
 
 
+KIND_WORDS = {UPLOOK: "an uplook camera take", GROUND: "a ground gimbal camera take",
+              PAYLOAD_CAMERA: "a payload upward camera take"}
+# the products options and the one kind of take each group applies to: (kind, its words, why),
+# and what the other kinds have instead
+_PRODUCTS_GROUPS = {
+    "canopy": (UPLOOK, "uplook camera takes",
+               "the canopy products, area, tilt about the pivot, velocities, skirt, profile and the silhouette "
+               "area, come from the uplook cameras' point clouds"),
+    "system": (GROUND, "ground gimbal camera takes",
+               "swing frequency, plumb angle and angle of attack come from the ground gimbal cameras' canopy and "
+               "payload tracks (TSPI)"),
+}
+_PRODUCTS_INSTEAD = {
+    UPLOOK: "its products come from its point clouds; it has no ground-camera tracks",
+    GROUND: "its products (swing, plumb angle, angle of attack) come from TSPI, the ground cameras' canopy and "
+            "payload tracks; it has no point clouds",
+    PAYLOAD_CAMERA: "its products are the plots of the canopy-relative track of the payload's upward camera; it "
+                    "has no point clouds and no ground-camera tracks",
+}
+_ANY_KIND = {("canopy", "report")}          # report.html is written for every take
+
+
+def check_products_options(take: Take, canopy=(), system=(), name: Callable[[str, str], str] | None = None) -> None:
+    """Refuse the products options given for a take whose kind has no use for them (they would
+    be ignored without a word): the canopy products' options (all but report) apply to uplook
+    takes, the system products' options to ground gimbal camera takes. canopy, system: the names
+    of the options given (the keys of ProductsJobConfig's dicts); name(group, key): how the
+    caller's front door calls an option (default: "canopy option 'pivot'")."""
+    kind = take_kind(take)
+    name = name or (lambda group, key: f"{group} option {key!r}")
+    for group, keys in (("canopy", canopy), ("system", system)):
+        applies, takes, why = _PRODUCTS_GROUPS[group]
+        refused = [name(group, k) for k in keys if (group, k) not in _ANY_KIND]
+        if kind == applies or not refused:
+            continue
+        verb = "applies" if len(refused) == 1 else "apply"
+        raise InputError(f"{', '.join(refused)} {verb} to {takes} ({why}); "
+                         f"{take.root} is {KIND_WORDS[kind]}: {_PRODUCTS_INSTEAD[kind]}",
+                         fix=f"leave {'it' if len(refused) == 1 else 'them'} out for this take")
+
+
 def run_products(take: Take, config: ProductsJobConfig | None = None, progress=None) -> dict:
     """Paper 000's systems (ground cameras' canopy and payload tracks: swing, plumb, angle of
     attack; the payload camera's canopy-relative track: its plots), then the canopy products
     from the clouds. Without clouds the report is written alone. {"system", "canopy_relative",
-    "canopy", "report"}: each a summary or None."""
+    "canopy", "report"}: each a summary or None. Options the take's kind has no use for are
+    refused (check_products_options)."""
     from .products.system_products_job import has_system_tracks
 
     config = config or ProductsJobConfig()
+    check_products_options(take, config.canopy or {}, config.system or {})
     canopy_options = dict(config.canopy or {})
     out = {"system": None, "canopy_relative": None, "canopy": None, "report": None}
     if has_system_tracks(take):

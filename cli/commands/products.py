@@ -1,6 +1,7 @@
 """`products`: every product the take's tracks and clouds allow."""
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from ..arguments import pairs, point
@@ -24,33 +25,76 @@ def _print_system_products(s: dict) -> None:
     print(f"wrote {Path(s['files']['system']).parent}: system.csv, swing_image.csv, swing_frequency.csv, plots")
 
 
-def cmd_products(args) -> int:
-    from dataclasses import asdict
+def _frames(value: str, take) -> list:
+    from ...core.reconstruction.reconstruct_job import parse_frames
 
+    return parse_frames(value, take.time_base.n_sets)
+
+
+def _profile_window(value: str, take) -> list:
+    return point(value.replace(":", ","), "--profile-window", 2)
+
+
+def _off(value: bool, take) -> bool:
+    return not value
+
+
+# the options as the products job takes them: argument -> (group, key, its value from the argument
+# and the take, None: as given). Only the options given on the command line go to the job (the
+# products parser has no defaults: the job's Config has them), so that the job can refuse those
+# that do not apply to the take's kind (core.jobs.check_products_options).
+OPTIONS = {
+    "frames": ("canopy", "frames", _frames),
+    "pivot": ("canopy", "pivot", lambda v, take: point(v, "--pivot", 3)),
+    "series": ("canopy", "series", lambda v, take: pairs(v, "--series")),
+    "reference_profile": ("canopy", "reference_profile", None),
+    "reference_units": ("canopy", "reference_units", None),
+    "area_smooth_window": ("canopy", "area_smooth_window_s", None),
+    "silhouette_window": ("canopy", "silhouette_window_s", None),
+    "no_silhouette": ("canopy", "silhouette", _off),
+    "profile_window": ("canopy", "profile_window_s", _profile_window),
+    "profile_cloud": ("canopy", "profile_cloud", None),
+    "velocity_points": ("canopy", "velocity_points", None),
+    "klt_camera": ("canopy", "klt_camera", None),
+    "cpd_dims": ("canopy", "cpd_dims", None),
+    "cpd_span": ("canopy", "cpd_span", None),
+    "no_velocity": ("canopy", "velocity", _off),
+    "no_report": ("canopy", "report", _off),
+    "wind": ("system", "wind", lambda v, take: point(v, "--wind", 2)),
+    "wind_profile": ("system", "wind_profile", None),
+    "derivative_window": ("system", "window_s", None),
+}
+
+
+def option_flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def products_config(args, take) -> dict:
+    """The products job's config from the options given on the command line; InputError for
+    those the take's kind has no use for, named as the user typed them."""
+    from ...core.jobs import check_products_options
+
+    given = {dest: value for dest, value in vars(args).items() if dest in OPTIONS}
+    flags = {OPTIONS[dest][:2]: option_flag(dest) for dest in given}
+    config = {"canopy": {}, "system": {}}
+    check_products_options(take, [k for g, k in flags if g == "canopy"], [k for g, k in flags if g == "system"],
+                           name=lambda group, key: flags[(group, key)])
+    for dest, value in given.items():
+        group, key, convert = OPTIONS[dest]
+        config[group][key] = convert(value, take) if convert else value
+    return config
+
+
+def cmd_products(args) -> int:
     from ...core.runtime.frame_runner import ConsoleProgress
     from ...core.jobs import run_job
-    from ...core.products.products_job import ProductsConfig
-    from ...core.reconstruction.reconstruct_job import parse_frames
     from ...core.footage.take import load_take
 
     take = load_take(args.take)
-    window = None
-    if args.profile_window:
-        window = point(args.profile_window.replace(":", ","), "--profile-window", 2)
-    canopy = ProductsConfig(
-        frames=parse_frames(args.frames, take.time_base.n_sets) if args.frames else None,
-        pivot=point(args.pivot, "--pivot", 3) if args.pivot else None,
-        series=pairs(args.series, "--series"), reference_profile=args.reference_profile,
-        reference_units=args.reference_units,
-        profile_window_s=window, profile_cloud=args.profile_cloud, velocity=not args.no_velocity,
-        velocity_points=args.velocity_points, klt_camera=args.klt_camera, cpd_dims=args.cpd_dims,
-        cpd_span=args.cpd_span,
-        area_smooth_window_s=args.area_smooth_window, silhouette=not args.no_silhouette,
-        silhouette_window_s=args.silhouette_window, report=not args.no_report)
-    system = {"window_s": args.derivative_window, "wind": point(args.wind, "--wind", 2) if args.wind else None,
-              "wind_profile": args.wind_profile}
+    config = products_config(args, take)
     with ConsoleProgress("products", unit="step") as progress:
-        out = run_job("products", take, {"canopy": asdict(canopy), "system": system}, progress)
+        out = run_job("products", take, config, progress)
     if out["system"]:
         _print_system_products(out["system"])
     if out["canopy_relative"]:
@@ -109,12 +153,17 @@ def _print_canopy_products(s: dict) -> None:
 
 
 def add_parser(sub) -> None:
+    # no defaults (argparse.SUPPRESS): an option not given is not in the namespace, and the job's
+    # Config has the defaults; so an option given where the take's kind has no use for it is refused
     prd = sub.add_parser("products", help="projected area, tilt, velocities, skirt contours, profile, swing, plumb "
                                           "angle, angle of attack, report",
                          description="The canopy data products from the take's clouds and vent track, and the "
                                      "canopy-payload system products from the canopy and payload tracks of ground "
                                      "cameras: one CSV per product under TAKE/analysis/products/, PNG plots, and "
-                                     "TAKE/analysis/report.html.")
+                                     "TAKE/analysis/report.html. The canopy products' options apply to uplook "
+                                     "takes, the ground cameras' to ground gimbal camera takes: given for another "
+                                     "kind of take, they are refused.",
+                         argument_default=argparse.SUPPRESS)
     prd.add_argument("take", help="take folder or take.toml")
     prd.add_argument("--frames", help="A:B[:STEP] frame sets (default: every frame set with a cloud)")
     prd.add_argument("--pivot", metavar="X,Y,Z", help="world point the canopy swings about, e.g. the line "
@@ -123,20 +172,21 @@ def add_parser(sub) -> None:
                      help="a time series (CSV time_s,value, e.g. the load) to set against the area; repeatable")
     prd.add_argument("--reference-profile", metavar="FILE",
                      help="reference canopy profile: CSV r,z in metres, or an FEA canopy mesh (axis along its z)")
-    prd.add_argument("--reference-units", default="m", choices=["m", "mm", "in"], help="units of a reference mesh")
-    prd.add_argument("--area-smooth-window", type=float, default=0.04, metavar="SECONDS",
+    prd.add_argument("--reference-units", choices=["m", "mm", "in"], help="units of a reference mesh (default m)")
+    prd.add_argument("--area-smooth-window", type=float, metavar="SECONDS",
                      help="area_smooth_m2: robust local quadratic over this window (default 0.04; 0: none)")
-    prd.add_argument("--silhouette-window", type=float, default=0.1, metavar="SECONDS",
+    prd.add_argument("--silhouette-window", type=float, metavar="SECONDS",
                      help="area_silhouette_m2: the cloud's level over this window (default 0.1)")
     prd.add_argument("--no-silhouette", action="store_true",
                      help="skip area_silhouette_m2 (it reads every camera's image of every frame set)")
     prd.add_argument("--profile-window", metavar="T0:T1", help="seconds of the take the profile collects")
-    prd.add_argument("--profile-cloud", default="triplet", choices=["triplet", "pairwise"])
-    prd.add_argument("--velocity-points", default="skirt", choices=["skirt", "all"],
+    prd.add_argument("--profile-cloud", choices=["triplet", "pairwise"],
+                     help="the cloud the profile collects (default triplet: the accurate points, as the paper)")
+    prd.add_argument("--velocity-points", choices=["skirt", "all"],
                      help="points given a velocity (default: the skirt, as the paper)")
     prd.add_argument("--klt-camera", help="camera whose images KLT tracks (default: the first)")
-    prd.add_argument("--cpd-dims", type=int, default=2, choices=[2, 3], help="CPD in the plane (2) or in 3D")
-    prd.add_argument("--cpd-span", type=int, default=1, metavar="N",
+    prd.add_argument("--cpd-dims", type=int, choices=[2, 3], help="CPD in the plane (2, the default) or in 3D")
+    prd.add_argument("--cpd-span", type=int, metavar="N",
                      help="CPD registers frame set k onto k+N (default 1: consecutive clouds); the velocity is "
                           "the pair's mean. The clouds' noise is the same at any N, the motion grows with N")
     prd.add_argument("--no-velocity", action="store_true", help="skip the velocities (the slowest product)")

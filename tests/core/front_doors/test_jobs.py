@@ -89,3 +89,81 @@ def test_run_command_prints_each_step(payload_take, capsys):
     rows = (payload_take.paths.tracks / "canopy_relative.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 3      # the header and one row per frame set
     assert main(["run", str(payload_take.root), "--from", "nope"]) == 2
+
+
+@pytest.fixture(scope="module")
+def ground_take(tmp_path_factory):
+    from chutescope.core.synth.ground_cameras import make_ground_take
+
+    return load_take(make_ground_take(tmp_path_factory.mktemp("jobs") / "ground", width=64, height=48, duration_s=0.3))
+
+
+def test_products_refuses_the_options_the_take_kind_has_no_use_for(payload_take, uplook_take, ground_take):
+    """The canopy products' options apply to uplook takes, the system products' to ground gimbal
+    camera takes; given for another kind, the job refuses them before any work (they were ignored
+    without a word). report applies to every take."""
+    with pytest.raises(InputError, match=r"canopy option 'pivot' applies to uplook camera takes \(") as info:
+        jobs.run_job("products", ground_take, {"canopy": {"pivot": [0.0, 0.0, 30.0], "report": False}})
+    assert f"{ground_take.root} is a ground gimbal camera take: its products (swing" in str(info.value)
+    assert "TSPI" in str(info.value) and not ground_take.paths.products.exists()
+    with pytest.raises(InputError, match=r"canopy option 'frames', canopy option 'silhouette' apply to uplook") as info:
+        jobs.run_job("products", payload_take, {"canopy": {"frames": [0], "silhouette": False}})
+    assert f"{payload_take.root} is a payload upward camera take: its products are the plots" in str(info.value)
+    for take in (uplook_take, payload_take):
+        with pytest.raises(InputError, match="system option 'wind' applies to ground gimbal camera takes") as info:
+            jobs.run_job("products", take, {"system": {"wind": [1.0, 0.0]}})
+        assert str(take.root) in str(info.value)
+    assert "is an uplook camera take: its products come from its point clouds" in str(
+        pytest.raises(InputError, jobs.check_products_options, uplook_take, system=["window_s"]).value)
+    # where they apply, or report anywhere: no error
+    jobs.check_products_options(uplook_take, canopy=["pivot", "frames", "report"])
+    jobs.check_products_options(ground_take, canopy=["report"], system=["wind", "window_s", "wind_profile"])
+    jobs.check_products_options(payload_take, canopy={"report": False})
+
+
+def test_products_command_refuses_given_options_by_their_names_and_exits_2(ground_take, uplook_take, capsys):
+    from chutescope.cli.main import main
+
+    assert main(["products", str(ground_take.root), "--pivot", "0,0,30", "--no-silhouette", "--frames", "0:2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("chutescope: error: --pivot, --no-silhouette, --frames apply to uplook camera takes (")
+    assert f"{ground_take.root} is a ground gimbal camera take" in err and "Traceback" not in err
+    # given is given, also at the default value
+    assert main(["products", str(ground_take.root), "--cpd-dims", "2"]) == 2
+    assert "--cpd-dims applies to uplook camera takes" in capsys.readouterr().err
+    assert main(["products", str(uplook_take.root), "--wind", "1,0", "--derivative-window", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--wind, --derivative-window apply to ground gimbal camera takes" in err
+    assert f"{uplook_take.root} is an uplook camera take" in err
+    assert not ground_take.paths.products.exists() and not uplook_take.paths.products.exists()
+
+
+def test_products_command_passes_only_the_options_given(uplook_take, ground_take):
+    """The products parser has no defaults: what is not given takes the job Config's default."""
+    from chutescope.cli.commands.products import products_config
+    from chutescope.cli.main import build_parser
+    from chutescope.core.products.products_job import ProductsConfig
+    from chutescope.core.products.system_products_job import SystemProductsConfig
+
+    def config(*options):
+        return products_config(build_parser().parse_args(["products", str(uplook_take.root), *options]), uplook_take)
+
+    assert config() == {"canopy": {}, "system": {}}
+    assert ProductsConfig.from_dict({}) == ProductsConfig() and SystemProductsConfig.from_dict({}) == SystemProductsConfig()
+    got = config("--frames", "1:3", "--pivot", "0.5,-1,30", "--series", "load=l.csv", "--reference-profile", "p.csv",
+                 "--reference-units", "mm", "--area-smooth-window", "0", "--silhouette-window", "0.2",
+                 "--no-silhouette", "--profile-window", "0.1:0.5", "--profile-cloud", "pairwise",
+                 "--velocity-points", "all", "--klt-camera", "cam2", "--cpd-dims", "3", "--cpd-span", "2",
+                 "--no-velocity", "--no-report")
+    assert got == {"canopy": {"frames": [1, 2], "pivot": [0.5, -1.0, 30.0], "series": {"load": "l.csv"},
+                              "reference_profile": "p.csv", "reference_units": "mm", "area_smooth_window_s": 0.0,
+                              "silhouette_window_s": 0.2, "silhouette": False, "profile_window_s": [0.1, 0.5],
+                              "profile_cloud": "pairwise", "velocity_points": "all", "klt_camera": "cam2",
+                              "cpd_dims": 3, "cpd_span": 2, "velocity": False, "report": False},
+                   "system": {}}
+    ProductsConfig.from_dict(got["canopy"])          # every key is the job's
+    args = build_parser().parse_args(["products", str(ground_take.root), "--wind", "1,-0.5", "--wind-profile", "w.csv",
+                                      "--derivative-window", "2", "--no-report"])
+    got = products_config(args, ground_take)
+    assert got == {"canopy": {"report": False}, "system": {"wind": [1.0, -0.5], "wind_profile": "w.csv", "window_s": 2.0}}
+    SystemProductsConfig.from_dict(got["system"])
