@@ -108,21 +108,33 @@ def _run_blender_ext(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(blender_ext()), *args], capture_output=True, text=True)
 
 
-def _pins() -> tuple[list, dict[str, str]]:
-    """(top-level runtime requirements, {canonical name: pinned version})."""
+def _pins(platform: str | None = None, root: Path = ROOT) -> tuple[list, dict[str, str]]:
+    """(top-level runtime requirements, {canonical name: pinned version}) for `platform`: lines of
+    requirements.txt / requirements.lock whose environment marker is false there are left out
+    (requirements.lock pins what only Windows or macOS need with markers, colorama; sys_platform ==
+    "win32"). With no platform, every line counts."""
     from packaging.requirements import Requirement
 
+    env = PLATFORMS[platform].markers if platform else None
     pins: dict[str, str] = {}
     top = []
     for name, is_top in (("requirements.lock", False), ("requirements.txt", True)):
-        for line in (ROOT / name).read_text().splitlines():
+        here: dict[str, str] = {}
+        for line in (root / name).read_text().splitlines():
             line = line.split("#", 1)[0].strip()
             if not line:
                 continue
             req = Requirement(line)
+            if env is not None and req.marker is not None and not req.marker.evaluate(dict(env, extra="")):
+                continue
             spec = [s for s in req.specifier if s.operator == "=="]
             if spec:
-                pins[_canon(req.name)] = spec[0].version
+                key = _canon(req.name)
+                if here.get(key, spec[0].version) != spec[0].version:
+                    raise DistError(f"{name} pins {req.name} at both {here[key]} and {spec[0].version}"
+                                    f"{' for ' + platform if platform else ''}",
+                                    fix="give the lines markers that exclude each other")
+                here[key] = pins[key] = spec[0].version
             if is_top and _canon(req.name) not in NOT_BUNDLED:
                 top.append(req)
     return top, pins
@@ -175,7 +187,7 @@ def _resolve(platform: str, cache: Path, skip_missing: bool, log) -> _Resolved:
     from packaging.requirements import Requirement
     from packaging.version import Version
 
-    top, pins = _pins()
+    top, pins = _pins(platform)
     blender_numpy = Version(pins["numpy"])
     env = PLATFORMS[platform].markers
     cache.mkdir(parents=True, exist_ok=True)

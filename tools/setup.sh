@@ -59,11 +59,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 
+# reinstall whenever requirements.txt or requirements.lock changes (their hash is the stamp); pip itself
+# goes to its pin in the lock first (tools/lock.py writes the lock; tests/core/front_doors/test_lock.py
+# checks the venv against it)
 STAMP="$VENV/.chutescope-requirements"
 WANT="$(cat "$ROOT/requirements.txt" "$ROOT/requirements.lock" | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
   say "installing pinned packages (first time: several minutes, ~1.5 GB)"
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip -c "$ROOT/requirements.lock"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt" -c "$ROOT/requirements.lock"
   echo "$WANT" > "$STAMP"
 fi
