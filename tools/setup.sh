@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything ChuteScope needs on a Debian/Ubuntu machine with Python 3.11:
 # the system library open3d loads (libusb-1.0), Debian's Blender and Xvfb for the GUI tests,
-# a virtual environment in .venv with the pinned packages, and the .pth line that makes the
-# checkout importable as `chutescope`.
+# Debian's Chromium for the report's browser test, a virtual environment in .venv with the pinned
+# packages, and the .pth line that makes the checkout importable as `chutescope`.
 # Safe to run again: it does only what is missing or out of date.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -48,6 +48,15 @@ if ! command -v blender >/dev/null 2>&1 || ! command -v xvfb-run >/dev/null 2>&1
     apt_install --no-install-recommends blender xvfb xauth
   else
     say "no apt-get: install Blender and Xvfb (xvfb-run) yourself, or the GUI tests are skipped"
+  fi
+fi
+
+# the report test opens report.html in Debian's headless Chromium (tests/core/report/test_report.py)
+if ! command -v chromium >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null 2>&1; then
+    apt_install --no-install-recommends chromium
+  else
+    say "no apt-get: install Chromium (a chromium command) yourself, or the report's browser test is skipped"
   fi
 fi
 

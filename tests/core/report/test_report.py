@@ -6,13 +6,18 @@ report, a vent track, and every data product (area with an invalid row, tilt, KL
 velocities, skirt contours, the profile with a reference, a user series, and a CSV of a later
 job). The checks: every plot is written and shows data, missing or empty inputs are skipped
 with a reason, the page parses, its images exist, every section is there, missing inputs say
-"not run" with their command, text from files is escaped, and Chromium renders the page.
+"not run" with their command, text from files is escaped, and Debian's headless Chromium renders
+the page without console messages, decodes every image and gives the first screen the way
+tools/report_screenshot.py wrote docs/screenshots/report_first_screen.jpg.
 """
+import base64
 import csv
 import html.parser
+import importlib.util
+import io
 import json
 import shutil
-import subprocess
+import sys
 import tomllib
 from pathlib import Path
 from urllib.parse import unquote
@@ -31,6 +36,7 @@ from chutescope.core.synth.uplook import make_uplook_take
 from chutescope.core.geometry.rig_io import load_rig
 from chutescope.core.tracking.track_files import TRACK_2D_COLUMNS, TRACK_COLUMNS
 
+ROOT = Path(__file__).resolve().parents[3]
 EVIL_NAME = 'drop <script>alert("x")</script> & "7"'
 EXPECTED_PLOTS = {"area", "area_error", "tilt", "area_tilt", "velocity", "skirt_contours", "skirt", "profile",
                   "series_load", "vent_track", "other_ground_diameter"}
@@ -402,23 +408,71 @@ def test_numbers_are_formatted_for_tables():
     assert fmt(2.5e-6, 3, "s") == "2.50e-06 s" and fmt(True) == "yes"
 
 
+def _screenshots():
+    """tools/report_screenshot.py, which runs Chromium for this test and writes docs/screenshots/."""
+    spec = importlib.util.spec_from_file_location("report_screenshot", ROOT / "tools" / "report_screenshot.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, module)  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return sys.modules[spec.name]
+
+
+def _image_size(folder: Path, src: str) -> tuple[int, int]:
+    """(width, height) of an <img> src as the file (or data: URI) says, after a full decode."""
+    from PIL import Image
+
+    if src.startswith("data:"):
+        head, _, payload = src.partition(",")
+        data = base64.b64decode(payload) if head.endswith(";base64") else unquote(payload).encode()
+        source = io.BytesIO(data)
+    else:
+        assert not src.startswith(("/", "file:", "http")), src
+        source = folder / unquote(src)
+        assert source.is_file(), src
+    with Image.open(source) as im:
+        im.load()  # decodes every pixel: a truncated file raises here
+        return im.size
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium is not installed (headless render check)")
 def test_report_renders_in_headless_chromium(full_report, tmp_path):
+    """report.html in Debian's headless Chromium: it renders without a console message or a script
+    error, every image loads (the browser decodes it at the size the file has), the plots show in
+    the picture, and tools/report_screenshot.py writes its first screen as it wrote the committed
+    docs/screenshots/report_first_screen.jpg (of a demo-like take)."""
+    from PIL import Image
+
+    shots = _screenshots()
     out = full_report
     shot = tmp_path / "shot.png"
-    proc = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                           f"--screenshot={shot}", "--window-size=1280,6000", out.as_uri()],
-                          capture_output=True, text=True, timeout=120)
+    proc = shots.screenshot(out, shot, (1280, 6000))
     assert shot.is_file(), proc.stderr[-2000:]
+    assert shots.console_lines(proc.stderr) == []  # the page has no scripts: any message is an error
     img = _rgb(shot)
     assert img.shape[:2] == (6000, 1280)
     assert img.std() > 20
     # the plots are drawn in the page (their coloured lines and maps), not only the text
     assert _data_pixels(img) > 20000
-    dom = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom", out.as_uri()],
-                         capture_output=True, text=True, timeout=120).stdout
-    assert 'id="products"' in dom and "&lt;script&gt;" in dom
+    # every image, as the browser decoded it after the load event and as its file is
+    probe = shots.probe(out)
+    assert probe.errors == [] and probe.console == [], (probe.errors, probe.console)
+    srcs = _parse(out).imgs
+    assert len(srcs) >= len(EXPECTED_PLOTS) and [i["src"] for i in probe.images] == srcs
+    for im in probe.images:
+        assert im["src"] and im["complete"] and im["width"] > 0, im
+        assert (im["width"], im["height"]) == _image_size(out.parent, im["src"]), im
+    assert 'id="products"' in probe.dom and "&lt;script&gt;" in probe.dom
+    # the first screen, as tools/report_screenshot.py writes it into docs/: the top of the page
+    first = shots.first_screen(out, tmp_path / "first.jpg")
+    with Image.open(first) as im:
+        top = np.asarray(im.convert("RGB")).astype(int)
+    assert top.shape[:2] == (800, 1280) and first.stat().st_size < shots.MAX_BYTES
+    assert np.abs(top - img[:800]).mean() < 4  # JPEG's loss only
+    docs = ROOT / "docs" / "screenshots" / "report_first_screen.jpg"
+    assert docs == shots.DEFAULT_OUT and docs.stat().st_size < shots.MAX_BYTES
+    with Image.open(docs) as im:
+        assert im.size == (1280, 800)
 
 
 # ---- condensed key figures, accuracy tables and their verdicts ----------------------------
