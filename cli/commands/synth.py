@@ -9,7 +9,7 @@ def cmd_synth_uplook(args) -> int:
     path = make_uplook_take(args.dir, width=args.width, height=args.height, n_frames=args.frames, fps=args.fps,
                             seed=args.seed, drops_per_camera=args.drops, noise=not args.no_noise,
                             calibration_placements=args.calibration_placements, flat_cards=args.flat_cards,
-                            suspension_lines=not args.no_lines)
+                            suspension_lines=not args.no_lines, fea_mesh=args.fea_mesh)
     print(f"wrote {path}")
     return 0
 
@@ -51,6 +51,9 @@ def add_parser(sub) -> None:
     up.add_argument("--flat-cards", type=int, default=4, help="gray and white flat-field cards each (default 4)")
     up.add_argument("--no-lines", action="store_true",
                     help="leave out the suspension lines and gap radials (an unoccluded vent, for measuring trackers)")
+    up.add_argument("--fea-mesh", action="store_true",
+                    help="also write fea/dgb_canopy.stl, the canopy's design shape, named in take.toml's [fea] "
+                         "(so `run` compares the clouds with it)")
     up.set_defaults(func=cmd_synth_uplook)
     gr = synth.add_parser("ground", help="gimbal ground cameras tracking a descending canopy and payload (paper 000)")
     gr.add_argument("dir", help="output folder (must not exist or be empty)")

@@ -547,7 +547,7 @@ def _check_args(width, height, n_frames, fps, seed, drops_per_camera):
 def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: int = 40,
                      fps: float = 250.0, seed: int = 0, drops_per_camera: int = 2,
                      noise: bool = True, calibration_placements: int = 0, flat_cards: int = N_CARDS,
-                     suspension_lines: bool = True) -> Path:
+                     suspension_lines: bool = True, fea_mesh: bool = False) -> Path:
     """Write a synthetic ASPIRE uplook take into out_dir (which must not exist or be empty)
     and return the path of its take.toml. The same arguments give the same bytes.
 
@@ -557,7 +557,10 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     (each kind); the first N_CARDS are the same images whatever the number, and more cards
     average the flat-field estimate's noise down as 1/sqrt(n) (core/footage/flat_field.py).
     suspension_lines=False leaves out the thin lines (suspension lines and gap radials), which
-    cross the vent hole in nearly every view: a take to measure trackers on an unoccluded vent."""
+    cross the vent hole in nearly every view: a take to measure trackers on an unoccluded vent.
+    fea_mesh=True adds fea/dgb_canopy.stl, the canopy's design shape (scale 1, in its own frame:
+    the breathing flight canopy differs from it by up to +-3 % in radius), named in take.toml's
+    [fea] so that `run` compares the clouds with it: the FEA model a test engineer would bring."""
     _check_args(width, height, n_frames, fps, seed, drops_per_camera)
     for label, v, lo in (("calibration_placements", calibration_placements, 0), ("flat_cards", flat_cards, 1)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
@@ -570,12 +573,13 @@ def make_uplook_take(out_dir, *, width: int = 480, height: int = 300, n_frames: 
     write_folder(out, lambda tmp: _write_take(
         tmp, width=width, height=height, n_frames=n_frames, fps=fps, seed=seed, drops=drops,
         drops_per_camera=drops_per_camera, noise=bool(noise), calibration_placements=int(calibration_placements),
-        flat_cards=int(flat_cards), suspension_lines=bool(suspension_lines)))
+        flat_cards=int(flat_cards), suspension_lines=bool(suspension_lines), fea_mesh=bool(fea_mesh)))
     return out / TAKE_FILE
 
 
 def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_per_camera, noise,
-                calibration_placements: int = 0, flat_cards: int = N_CARDS, suspension_lines: bool = True) -> None:
+                calibration_placements: int = 0, flat_cards: int = N_CARDS, suspension_lines: bool = True,
+                fea_mesh: bool = False) -> None:
     import open3d as o3d
 
     from ..geometry.rig_io import save_rig
@@ -791,4 +795,18 @@ def _write_take(root: Path, *, width, height, n_frames, fps, seed, drops, drops_
     }
     if calibration_placements > 0:
         doc["calibration_footage"] = {"path": "calibration", "board": "calibration/board.toml"}
+    if fea_mesh:
+        doc["fea"] = {"mesh": _write_design_canopy(root / "fea"), "units": "m"}
     _write_toml(root / TAKE_FILE, doc)
+
+
+def _write_design_canopy(folder: Path) -> str:
+    """The DGB canopy's design shape (scale 1, canopy frame) as an STL; its path in the take."""
+    import meshio
+
+    mesh = dgb.canopy_mesh(dgb.DGBDimensions(), dgb.InflatedShape())
+    folder.mkdir(parents=True, exist_ok=True)
+    meshio.write(folder / "dgb_canopy.stl", meshio.Mesh(np.asarray(mesh.vertices, float),
+                                                        [("triangle", np.asarray(mesh.triangles, np.int64))]),
+                 binary=True)
+    return "fea/dgb_canopy.stl"
