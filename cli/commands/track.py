@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from ...core.footage.take_paths import TakePaths
 from ..arguments import pairs, point
 
@@ -109,7 +111,8 @@ def cmd_track(args) -> int:
                          hints=hints, min_score=args.min_score, max_reproj_px=args.max_reproj_px or 1.0,
                          flat_field=args.flat_field, rig=args.rig, pose="off" if args.no_pose_correction else "auto",
                          smooth_window_s=args.smooth_window,
-                         pivot=point(args.pivot, "--pivot", 3) if args.pivot else None)
+                         pivot=point(args.pivot, "--pivot", 3) if args.pivot else None,
+                         confluence=not args.no_confluence)
     with ConsoleProgress(f"track {args.target}", unit="set") as progress:
         s = run_job("track-vent", load_take(args.take), config, progress)
     print(f"{args.target}: {s['frames_ok']} of {s['frame_sets']} frame sets triangulated "
@@ -122,6 +125,11 @@ def cmd_track(args) -> int:
               f"views {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}" if radius else f"  {name}: {counts}")
     for note in s["notes"]:
         print(f"  note: {note}")
+    if s.get("tilt_pivot_source"):
+        conf = (s.get("confluence") or {})
+        sig = conf.get("sigma_m")
+        print(f"  tilt pivot: {s['tilt_pivot_source']} {np.round(s['tilt_pivot'], 3).tolist()}"
+              + (f" (sigma {np.round(sig, 3).tolist()} m)" if sig and s['tilt_pivot_source'].startswith("the suspension") else ""))
     print(f"wrote {s['files']['track']} and {s['files']['track_2d']}")
     truth = Path(args.take) / "truth" / "truth.toml" if Path(args.take).is_dir() else \
         Path(args.take).parent / "truth" / "truth.toml"
@@ -194,5 +202,8 @@ def add_parser(sub) -> None:
     trk.add_argument("--flat-field", default="auto", choices=["auto", "on", "off"])
     trk.add_argument("--smooth-window", type=float, help="distance smoothing over windows of this many seconds "
                                                          "(default: one cubic over the whole track, as the paper)")
-    trk.add_argument("--pivot", metavar="X,Y,Z", help="tilt about this world point (default: the rig origin)")
+    trk.add_argument("--pivot", metavar="X,Y,Z", help="tilt about this world point (default: the suspension lines' "
+                                                    "confluence, found in the footage; the rig origin without it)")
+    trk.add_argument("--no-confluence", action="store_true",
+                     help="vent: do not look for the lines' confluence; tilt about the rig origin unless --pivot")
     trk.set_defaults(func=cmd_track)

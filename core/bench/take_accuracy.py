@@ -74,7 +74,13 @@ def inputs(take, truth: dict) -> dict:
         pivot_label = "default: the tracking's pivot"
     else:
         pivot_label = "given by --pivot"
-    return {"rig": rig, "pivot": pivot_label, "pivot_xyz": pivot}
+    source = None
+    vent_summary = take.paths.tracks / "vent_summary.json"
+    if vent_summary.is_file():
+        source = json.loads(vent_summary.read_text()).get("tilt_pivot_source")
+    error = (None if pivot is None or confluence is None else (np.asarray(pivot) - np.asarray(confluence)).tolist())
+    return {"rig": rig, "pivot": pivot_label, "pivot_xyz": pivot, "pivot_tracking_source": source,
+            "pivot_error_m": error}
 
 
 def pose_errors(take, truth: dict) -> dict | None:
@@ -161,7 +167,11 @@ def measure(take_root, *, cloud_step: int = 5) -> dict:
 
 def render(m: dict) -> str:
     f = lambda x, d=3: "—" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}f}"  # noqa: E731
-    lines = [f"take {m['take']}", f"rig:   {m['inputs']['rig']}", f"pivot: {m['inputs']['pivot']}", ""]
+    i = m["inputs"]
+    pivot = i["pivot"] + (f" ({i['pivot_tracking_source']})" if i["pivot"].endswith("tracking's pivot") else "")
+    if i.get("pivot_error_m") is not None:
+        pivot += f"; minus the truth's line confluence: {np.round(i['pivot_error_m'], 4).tolist()} m"
+    lines = [f"take {m['take']}", f"rig:   {i['rig']}", f"pivot: {pivot}", ""]
     p = m["pose"]
     if p:
         lines.append(f"pose correction: every angle within {f(p['max_abs_deg'], 4)} deg of the drift "

@@ -236,6 +236,14 @@ def _area(inp: _Inputs, config: ProductsConfig, progress) -> tuple[list[list], d
     return rows, estimates, (sil_frames, sil_ratios)
 
 
+def _tracking_pivot_source(take: Take) -> str:
+    """What the vent tracking measured its tilt about (vent_summary.json's tilt_pivot_source)."""
+    path = take.paths.tracks / "vent_summary.json"
+    if not path.is_file():
+        return "no vent tracking"
+    return json.loads(path.read_text()).get("tilt_pivot_source") or "the rig origin, or --pivot"
+
+
 def depth_scale_sd(take: Take, rig_file: str) -> float:
     """The rig's depth-scale uncertainty (a fraction, 1-sigma) where the clouds were made with
     the pose-corrected rig: its report's least determined combination (held at the calibration
@@ -573,10 +581,12 @@ def run_products(take: Take, config: ProductsConfig | None = None, progress=None
         notes.append("no vent track: tilt, skirt, profile and vent-subtracted velocities need "
                      f"`bin/chutescope track {take.root} --target vent`")
     if not inp.pivot_given:
-        notes.append("tilt and the canopy axis are measured about "
-                     + ("the tracking's pivot" if inp.vent is not None else "the rig origin")
-                     + f" {np.round(inp.pivot, 3).tolist()}; give --pivot X,Y,Z (the line confluence, world "
-                       "frame) for the canopy's own tilt")
+        source = _tracking_pivot_source(take)
+        if not source.startswith("the suspension lines' confluence"):
+            notes.append("tilt and the canopy axis are measured about "
+                         + (f"the tracking's pivot ({source})" if inp.vent is not None else "the rig origin")
+                         + f" {np.round(inp.pivot, 3).tolist()}; give --pivot X,Y,Z (the line confluence, world "
+                           "frame) for the canopy's own tilt")
     files = {}
     area_rows, estimates, (silhouettes, silhouette_ratios) = _area(inp, config, progress)
     files["area"] = str(_write_csv(out / "area.csv", AREA_COLUMNS, area_rows))
@@ -598,7 +608,9 @@ def run_products(take: Take, config: ProductsConfig | None = None, progress=None
     area_ok = [k for k, a in estimates.items() if math.isfinite(a.area_m2)]
     summary = {
         "take": str(take.root), "frames": inp.frames, "rig": inp.rig_file,
-        "pivot": inp.pivot.tolist(), "projection_frame": {"R": inp.plane_R.tolist(), "origin": inp.plane_origin.tolist(),
+        "pivot": inp.pivot.tolist(),
+        "pivot_source": "given (--pivot)" if inp.pivot_given else _tracking_pivot_source(take),
+        "projection_frame": {"R": inp.plane_R.tolist(), "origin": inp.plane_origin.tolist(),
                                                           "about": "rig frame: rows x, y, line of sight (world)"},
         "products": {
             "area": {"file": files["area"], "frames_ok": len(area_ok),

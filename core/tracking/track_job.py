@@ -60,7 +60,8 @@ class TrackConfig:
     pose: str = "auto"                       # auto: the reconstruction's pose-corrected rig if present; off
     smooth_order: int = 3
     smooth_window_s: float | None = None     # None: one polynomial over the track (the paper's)
-    pivot: list | None = None                # tilt measured about this world point; None: the rig origin
+    pivot: list | None = None                # tilt measured about this world point; None: the confluence
+    confluence: bool = True                  # pivot None: find the lines' confluence (else the rig origin)
     start: int | None = None                 # frame set to acquire the vent in; None: found
 
     @classmethod
@@ -353,8 +354,9 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         track(list(range(start_k, n)), acquired, start_k)
         if start_k > 0:     # backward from the start, seeded by the same acquisition
             track(list(range(start_k - 1, -1, -1)), acquired, start_k)
+        pivot = _tilt_pivot(take, rig, frames, config, notes)
         summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
-                         notes, t_start, polarity=polarity)
+                         notes, t_start, polarity=polarity, pivot=pivot)
         if summary["frames_ok"] == 0:   # what acquisition took for the vent was not one: say what it saw
             summary["notes"].append("no frame set gave a point")
             summary = _failed_with_pictures(summary, out, frames.read(start_k)[0], radii, start_k)
@@ -374,7 +376,7 @@ def _failed_with_pictures(summary: dict, out: Path, images: dict, radii: dict | 
 
 def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig, rig_file: str, flat_field: bool,
            radius_used: dict, start_k, notes: list, t_start: float, failed: bool = False,
-           polarity: float = 0.0) -> dict:
+           polarity: float = 0.0, pivot: dict | None = None) -> dict:
     names = take.camera_names
     tri = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
     R_rig, origin = rig.rig_frame()
@@ -394,9 +396,10 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
                                 reproj_px=np.where(view_ok, tri.reproj_per_view[:, c], np.nan),
                                 status=[str(s) for s in tri.view_status[:, c]]))
     write_track_2d_csv(out / "vent_2d.csv", tracks2d)
-    pivot = np.asarray(config.pivot, float) if config.pivot is not None else origin
-    tilt, az = tilt_deg(tri.xyz, pivot, R_rig[2], R_rig[0])
-    tilt_s, az_s = tilt_deg(smooth, pivot, R_rig[2], R_rig[0])
+    pivot = pivot or _given_pivot(config, origin)
+    pivot_xyz = np.asarray(pivot["xyz"], float)
+    tilt, az = tilt_deg(tri.xyz, pivot_xyz, R_rig[2], R_rig[0])
+    tilt_s, az_s = tilt_deg(smooth, pivot_xyz, R_rig[2], R_rig[0])
     lines = ["frame,time_s,tilt_deg,azimuth_deg,tilt_smooth_deg,azimuth_smooth_deg,status"]
     fmt = lambda v: "" if not np.isfinite(v) else f"{v:.5f}"  # noqa: E731
     for k in range(tb.n_sets):
@@ -421,11 +424,38 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
         "median_score": {n: float(np.nanmedian(score[:, c])) if np.isfinite(score[:, c]).any() else None
                          for c, n in enumerate(names)},
         "median_reproj_px": float(np.nanmedian(tri.reproj_px)) if ok.any() else None,
-        "rig": rig_file, "flat_field": flat_field, "tilt_pivot": pivot.tolist(),
+        "rig": rig_file, "flat_field": flat_field, "tilt_pivot": pivot_xyz.tolist(),
+        "tilt_pivot_source": pivot["source"], "confluence": pivot.get("confluence"),
         "config": asdict(config), "notes": notes, "seconds": time.time() - t_start,
     }
     write_atomic(out / "vent_summary.json", json.dumps(summary, indent=1, default=str))
     return summary
+
+
+def _given_pivot(config: TrackConfig, origin: np.ndarray) -> dict:
+    if config.pivot is not None:
+        return {"xyz": np.asarray(config.pivot, float), "source": "given (--pivot)"}
+    return {"xyz": origin, "source": "the rig origin"}
+
+
+def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: list) -> dict:
+    """The point the tilt is measured about: --pivot, else the suspension lines' confluence found
+    in the footage (core/tracking/confluence.py), else the rig origin (with the reason noted)."""
+    from .confluence import estimate_confluence, sampled_frame_sets
+
+    _, origin = rig.rig_frame()
+    if config.pivot is not None or not config.confluence:
+        return _given_pivot(config, origin)
+    tb = take.time_base
+    complete = [k for k in range(tb.n_sets) if np.all(tb.frame_index[:, k] >= 0)]
+    est = estimate_confluence(rig, ((k, frames.read(k)[0]) for k in sampled_frame_sets(complete)))
+    if est.xyz is None:
+        reasons = "; ".join(f"frame set {k}: {why}" for k, why in list(est.reasons.items())[:3])
+        notes.append(f"the suspension lines' confluence was not found ({reasons}): the tilt is about the rig "
+                     "origin; give --pivot X,Y,Z (the line confluence, world frame)")
+        return {"xyz": origin, "source": "the rig origin (no confluence found)", "confluence": est.as_dict()}
+    return {"xyz": est.xyz, "source": f"the suspension lines' confluence, found in {len(est.frame_sets)} frame sets",
+            "confluence": est.as_dict()}
 
 
 def _view_rejection(tri, reason) -> dict:

@@ -38,6 +38,11 @@ def test_run_uses_nothing_from_the_truth_and_says_so(default_run):
     assert list(summaries) == ["reconstruct", "track-vent", "canopy-products", "fea", "report"]
     assert m["inputs"]["rig"] == "default: the calibration as given, pose-corrected"
     assert m["inputs"]["pivot"] == "default: the tracking's pivot"
+    # the tracking's pivot is the suspension lines' confluence, found in the footage
+    assert m["inputs"]["pivot_tracking_source"].startswith("the suspension lines' confluence"), m["inputs"]
+    vent = json.loads((root / "analysis" / "tracks" / "vent_summary.json").read_text())
+    error, sigma = np.abs(m["inputs"]["pivot_error_m"]), np.asarray(vent["confluence"]["sigma_m"])
+    assert np.all(error <= 3 * sigma) and np.hypot(*error[:2]) < 0.02, (error, sigma)
     print("\n" + take_accuracy.render(m))
 
 
@@ -76,8 +81,8 @@ def test_default_area_tilt_and_their_sigma(default_run):
     assert cover["within_2_sigma"] >= 0.8, cover
     assert cover["within_1_sigma"] >= 0.3, cover
     tilt = m["products"]["tilt"]
-    # about the tracking's pivot (the rig origin): README 0.52 deg, the 0.2 deg target not met
-    assert tilt["n"] >= 20 and tilt["rms_deg"] < 1.0, tilt
+    # about the tracking's pivot, the lines' confluence: the paper's 0.2 deg (README 0.011 deg)
+    assert tilt["n"] >= 20 and tilt["rms_deg"] < 0.2, tilt
 
 
 @pytest.mark.slow
@@ -89,10 +94,10 @@ def test_default_fea_comparison_and_alignment(default_run):
     r = fea_align_bench.measure(root, frames=range(0, 24, 3), fea=str(mesh), options={"axis": {"align": "axis"}})
     assert r["pivot_source"].startswith("tracked") and r["fea_source"] == f"the mesh {mesh}"
     s = r["results"]["axis"]["summary"]
-    # README's default row: axis 0.52 deg (the tracking's pivot), vent 87 cm (the depth scale:
-    # the vent's depth error there was 0.76 m); the alignment adds no more than half a metre to it
+    # README's default row: axis within 0.1 deg (about the tracked confluence), vent 87 cm (the depth
+    # scale: the vent's depth error there was 0.76 m); the alignment adds no more than half a metre to it
     scale_m = abs(m["vent"]["points_3d"]["raw"]["depth_mean_m"])
-    assert s["n"] >= 6 and s["axis_deg_median"] < 1.0 and s["vent_m_median"] < 0.5 + scale_m, (s, scale_m)
+    assert s["n"] >= 6 and s["axis_deg_median"] < 0.1 and s["vent_m_median"] < 0.5 + scale_m, (s, scale_m)
     with pytest.raises(TypeError):
         fea_align_bench.measure(root, frames=[0])    # --fea has no default: the truth is never taken unasked
 
