@@ -25,21 +25,12 @@ import argparse
 import csv
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
 from ..footage.take import load_take
-
-
-def _truth(root: Path) -> dict:
-    path = root / "truth" / "truth.toml"
-    if not path.is_file():
-        raise InputError("not a synthetic uplook take (no truth/truth.toml)", path=path,
-                         fix="make one with `bin/chutescope synth uplook DIR`")
-    return tomllib.loads(path.read_text())
+from ..synth.surface_truth import read_truth
 
 
 def _find(d: dict, key: str):
@@ -155,7 +146,7 @@ def measure(take_root, *, cloud_step: int = 5) -> dict:
     from ..synth.vent_truth import vent_track_accuracy
 
     take = load_take(take_root)
-    truth = _truth(take.root)
+    truth = read_truth(take.root)
     out = {"take": str(take.root), "inputs": inputs(take, truth), "pose": pose_errors(take, truth),
            "clouds": cloud_errors(take, cloud_step) if take.paths.clouds.is_dir() else {}}
     out["vent"] = vent_track_accuracy(take.root) if (take.paths.tracks / "vent.csv").is_file() else None

@@ -27,11 +27,12 @@ from ..geometry.rotation import rot_z, rotation_from_rodrigues
 from .uplook import vehicle_to_world
 
 
-def _truth(root: Path) -> dict:
+def read_truth(root: Path) -> dict:
+    """A synthetic uplook take's truth/truth.toml."""
     path = root / "truth" / "truth.toml"
     if not path.is_file():
-        raise InputError("not a synthetic take (no truth/truth.toml)", path=path,
-                         fix="use a take made by make_uplook_take")
+        raise InputError("not a synthetic uplook take (no truth/truth.toml)", path=path,
+                         fix="make one with `bin/chutescope synth uplook DIR`")
     return tomllib.loads(path.read_text())
 
 
@@ -104,7 +105,7 @@ def true_surface_velocity(take_root: str | Path, frame_k: int, points_xyz: np.nd
     import open3d as o3d
 
     root = Path(take_root)
-    truth = _truth(root)
+    truth = read_truth(root)
     dt = _slot_dt_s(truth, dt_frames)
     _check_slot(truth, root, frame_k, dt_frames)
     pts = _check_points(points_xyz)
@@ -125,7 +126,7 @@ def surface_point_seen(take_root: str | Path, frame_k: int, camera: Camera, uv: 
     import open3d as o3d
 
     root = Path(take_root)
-    truth = _truth(root)
+    truth = read_truth(root)
     _check_slot(truth, root, frame_k, 0)
     vert, tri = _mesh(root, frame_k)
     rays = camera.unproject(np.asarray(uv, dtype=float).reshape(-1, 2))
@@ -147,7 +148,7 @@ def true_vent_velocity(take_root: str | Path, frame_k: int, dt_frames: int = 1) 
     """(3,) m/s: the true vent centre (truth/vent.csv) of slot k + dt_frames minus that of slot k,
     over their time difference (the same difference quotient as true_surface_velocity)."""
     root = Path(take_root)
-    truth = _truth(root)
+    truth = read_truth(root)
     dt = _slot_dt_s(truth, dt_frames)
     _check_slot(truth, root, frame_k, dt_frames)
     vent = {int(r["frame"]): np.array([float(r[c]) for c in "xyz"]) for r in _rows(root / "truth" / "vent.csv")}
@@ -161,7 +162,7 @@ def true_rigid_velocity(take_root: str | Path, frame_k: int, points_xyz: np.ndar
     about the canopy axis, from truth/motion.csv; the breathing (scale) is what it leaves out.
     With twist=False only the swing: the part vent-velocity subtraction is meant to remove."""
     root = Path(take_root)
-    truth = _truth(root)
+    truth = read_truth(root)
     dt = _slot_dt_s(truth, dt_frames)
     _check_slot(truth, root, frame_k, dt_frames)
     pts = _check_points(points_xyz)
