@@ -52,7 +52,11 @@ def _bench_help_in_process(name):
     return out.getvalue()
 
 
-BENCH_NAMES = ("reconstruct", "cpd", "velocity", "fea-read", "fea-align", "gui", "flat-field")
+def _bench_names():
+    """The benchmarks `bench` dispatches to a parser of their own (`keys` has none)."""
+    from chutescope.cli.commands.bench import BENCHES
+
+    return [name for name, spec in BENCHES.items() if spec is not None]
 
 
 def test_cli_reference_matches_help(cli_reference, monkeypatch):
@@ -65,7 +69,7 @@ def test_cli_reference_matches_help(cli_reference, monkeypatch):
     for words, _ in cli_reference.commands(parser):
         helps[words] = _help_in_process(parser, words)
         if words == ("bench",):     # the benchmarks' parsers are reached through `bench NAME --help`
-            helps.update({("bench", name): _bench_help_in_process(name) for name in BENCH_NAMES})
+            helps.update({("bench", name): _bench_help_in_process(name) for name in _bench_names()})
     assert len(helps) > 20 and ("synth", "uplook") in helps and ("take", "init") in helps   # the walk went down
     assert ("bench", "fea-align") in helps and "usage: chutescope bench fea-align" in helps[("bench", "fea-align")]
     titles = {cli_reference.title(words): text for words, text in helps.items()}
