@@ -14,7 +14,8 @@ and shorter segments reach it, so the vote must be clearly the strongest (DOMINA
 peak farther than PEAK_SEPARATION_PX) or the image gives no point. Across cameras the points
 are triangulated with the track triangulation (the same reprojection gate); across frame sets
 the median is the estimate (the confluence hangs from the vehicle that carries the cameras, so
-it stays put in the rig frame), its sigma the scatter's MAD / sqrt(n).
+it stays nearly put in the rig frame), its sigma the geometry at the views' disagreement (at
+least MIN_VIEW_SIGMA_PX) with the frame sets' scatter (MAD / sqrt(n)) added.
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ class Convergence:
 @dataclass
 class ConfluenceEstimate:
     xyz: np.ndarray | None           # world
-    sigma_m: np.ndarray | None       # per axis, the frame sets' scatter / sqrt(n)
+    sigma_m: np.ndarray | None       # per axis: the views' disagreement through the geometry, and the scatter
     frame_sets: list = field(default_factory=list)      # those that gave a point
     per_frame: dict = field(default_factory=dict)       # k -> xyz
     views: dict = field(default_factory=dict)           # k -> {camera: uv}
@@ -66,7 +67,10 @@ def _to_8bit(gray: np.ndarray) -> np.ndarray:
     g = np.asarray(gray, np.float32)
     if g.ndim == 3:
         g = g.mean(axis=2)
-    lo, hi = np.percentile(g[np.isfinite(g)], [1.0, 99.5])
+    finite = g[np.isfinite(g)]
+    if finite.size == 0:
+        return np.zeros(g.shape, np.uint8)
+    lo, hi = np.percentile(finite, [1.0, 99.5])
     return (np.clip((g - lo) / max(hi - lo, 1e-12), 0, 1) * 255).astype(np.uint8)
 
 
@@ -127,6 +131,8 @@ def convergence_point(gray: np.ndarray) -> tuple[Convergence | None, str]:
             return None, f"{int(near.sum())} lines through the convergence"
         A, b, wt = lines[near, :2], -lines[near, 2], length[near]
         N = (A * wt[:, None]).T @ A
+        if np.linalg.cond(N) > 1e8:
+            return None, "the lines through the convergence are parallel"
         uv_new = np.linalg.solve(N, (A * wt[:, None]).T @ b)
         moved = np.linalg.norm(uv_new - uv)
         uv = uv_new

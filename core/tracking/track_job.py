@@ -354,7 +354,7 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         track(list(range(start_k, n)), acquired, start_k)
         if start_k > 0:     # backward from the start, seeded by the same acquisition
             track(list(range(start_k - 1, -1, -1)), acquired, start_k)
-        pivot = _tilt_pivot(take, rig, frames, config, notes)
+        pivot = _tilt_pivot(take, rig, frames, config, notes, uv, reason)
         summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
                          notes, t_start, polarity=polarity, pivot=pivot)
         if summary["frames_ok"] == 0:   # what acquisition took for the vent was not one: say what it saw
@@ -432,28 +432,52 @@ def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig
     return summary
 
 
+CONFLUENCE_MAX_RANGE_FRACTION = 0.8   # the confluence hangs between the rig and the canopy
+
+
 def _given_pivot(config: TrackConfig, origin: np.ndarray) -> dict:
     if config.pivot is not None:
         return {"xyz": np.asarray(config.pivot, float), "source": "given (--pivot)"}
     return {"xyz": origin, "source": "the rig origin"}
 
 
-def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: list) -> dict:
+def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: list, uv, reason) -> dict:
     """The point the tilt is measured about: --pivot, else the suspension lines' confluence found
-    in the footage (core/tracking/confluence.py), else the rig origin (with the reason noted)."""
+    in the footage (core/tracking/confluence.py), else the rig origin (with the reason noted).
+    A found point must lie between the rig and the canopy: clearly nearer than the tracked vent
+    (the gore seams meet at the vent, and where the lines are faint the vent could win the vote)."""
     from .confluence import estimate_confluence, sampled_frame_sets
 
     _, origin = rig.rig_frame()
     if config.pivot is not None or not config.confluence:
         return _given_pivot(config, origin)
+
+    def fallback(why: str, est=None) -> dict:
+        notes.append(f"the suspension lines' confluence was not found ({why}): the tilt is about the rig origin; "
+                     "give --pivot X,Y,Z (the line confluence, world frame)")
+        return {"xyz": origin, "source": "the rig origin (no confluence found)",
+                "confluence": None if est is None else est.as_dict()}
+
     tb = take.time_base
-    complete = [k for k in range(tb.n_sets) if np.all(tb.frame_index[:, k] >= 0)]
-    est = estimate_confluence(rig, ((k, frames.read(k)[0]) for k in sampled_frame_sets(complete)))
+    seen = np.sum(tb.frame_index >= 0, axis=0)
+    usable = [k for k in range(tb.n_sets) if seen[k] == len(take.camera_names)] or \
+        [k for k in range(tb.n_sets) if seen[k] >= 2]
+    if not usable:
+        return fallback("no frame set has two cameras' frames")
+    try:
+        est = estimate_confluence(rig, ((k, frames.read(k)[0]) for k in sampled_frame_sets(usable)))
+    except Exception as exc:      # a pivot is not worth the finished track: fall back, and say why
+        return fallback(f"{type(exc).__name__}: {exc}")
     if est.xyz is None:
-        reasons = "; ".join(f"frame set {k}: {why}" for k, why in list(est.reasons.items())[:3])
-        notes.append(f"the suspension lines' confluence was not found ({reasons}): the tilt is about the rig "
-                     "origin; give --pivot X,Y,Z (the line confluence, world frame)")
-        return {"xyz": origin, "source": "the rig origin (no confluence found)", "confluence": est.as_dict()}
+        return fallback("; ".join(f"frame set {k}: {why}" for k, why in list(est.reasons.items())[:3])
+                        or "no frame set gave a point", est)
+    vent = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
+    if vent.ok.any():
+        vent_range = float(np.median(np.linalg.norm(vent.xyz[vent.ok] - origin, axis=1)))
+        found_range = float(np.linalg.norm(est.xyz - origin))
+        if found_range > CONFLUENCE_MAX_RANGE_FRACTION * vent_range:
+            return fallback(f"the lines meet {found_range:.1f} m away, not clearly nearer than the vent "
+                            f"({vent_range:.1f} m): the gore seams' point, not the lines'", est)
     return {"xyz": est.xyz, "source": f"the suspension lines' confluence, found in {len(est.frame_sets)} frame sets",
             "confluence": est.as_dict()}
 

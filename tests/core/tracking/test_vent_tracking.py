@@ -285,3 +285,40 @@ def test_a_dark_vent_in_bright_fabric_is_found_and_tracked_as_well(clear_take, t
     a, b = read_track_csv(dark / "analysis" / "tracks" / "vent.csv"), \
         read_track_csv(clear_take / "analysis" / "tracks" / "vent.csv")
     assert np.nanmax(np.linalg.norm(a.xyz - b.xyz, axis=1)) < 0.05
+
+
+def test_tilt_pivot_is_given_found_or_the_rig_origin_and_says_which(clear_take, monkeypatch):
+    from chutescope.core.tracking import confluence
+
+    take = load_take(clear_take)
+    # no suspension lines in this take: no confluence, the rig origin, and the note says so
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take)))
+    assert s["tilt_pivot_source"] == "the rig origin (no confluence found)"
+    assert any("confluence was not found" in n for n in s["notes"]), s["notes"]
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take), pivot=[0.0, 0.2, 8.0]))
+    assert s["tilt_pivot_source"] == "given (--pivot)" and s["tilt_pivot"] == [0.0, 0.2, 8.0]
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take), confluence=False))
+    assert s["tilt_pivot_source"] == "the rig origin" and s["confluence"] is None
+
+    def found_at(xyz):
+        def fake(rig, frames):
+            list(frames)
+            return confluence.ConfluenceEstimate(xyz=np.asarray(xyz, float), sigma_m=np.full(3, 0.01),
+                                                 frame_sets=[0], per_frame={0: np.asarray(xyz, float)})
+        return fake
+    # a point as far as the vent is the gore seams', not the lines': refused
+    monkeypatch.setattr(confluence, "estimate_confluence", found_at([0.0, 0.3, 47.0]))
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take)))
+    assert s["tilt_pivot_source"] == "the rig origin (no confluence found)"
+    assert any("not clearly nearer than the vent" in n for n in s["notes"]), s["notes"]
+    monkeypatch.setattr(confluence, "estimate_confluence", found_at([0.0, 0.24, 8.4]))
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take)))
+    assert s["tilt_pivot_source"].startswith("the suspension lines' confluence") and s["tilt_pivot"] == [0.0, 0.24, 8.4]
+    # a failure in the search costs the pivot, never the finished track
+
+    def broken(rig, frames):
+        raise np.linalg.LinAlgError("singular")
+    monkeypatch.setattr(confluence, "estimate_confluence", broken)
+    s = run_tracking(take, config=TrackConfig(rig=_true_rig(clear_take)))
+    assert s["frames_ok"] == s["frame_sets"] and s["tilt_pivot_source"] == "the rig origin (no confluence found)"
+    assert any("LinAlgError" in n for n in s["notes"])
