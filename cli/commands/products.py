@@ -137,6 +137,9 @@ def _print_canopy_products(s: dict) -> None:
             print(f"  tilt: RMS {t['rms_deg']:.3f} deg, max |error| {t['max_abs_deg']:.3f} deg "
                   f"(within 0.2 deg: {100 * t['within_0.2_deg']:.0f} %)")
         for method, v in truth.get("velocity", {}).items():
+            if not isinstance(v, dict):          # the comparison's error, e.g. {"error": "..."}
+                print(f"  velocity {method}: {v}")
+                continue
             for scope, e in (("all points", v), (f"within {v.get('near_surface', {}).get('within_m', 0.5)} m of "
                                                  "the true surface", v.get("near_surface", {}))):
                 if e.get("points"):

@@ -42,36 +42,52 @@ def _find(d: dict, key: str):
     return None
 
 
-def inputs(take, truth: dict) -> dict:
-    """Which inputs made the results: default or truth-assisted, per result."""
-    from ..tracking.track_job import read_vent_track
+def _rig_label(take, rig_file: str | None) -> str:
+    """default or truth-assisted, from the rig file a result says it was made with."""
+    true_rig = take.root / "truth" / "cameras_true.toml"
+    if rig_file is None:
+        return "unknown (no summary)"
+    path = Path(rig_file) if Path(rig_file).is_absolute() else take.root / rig_file
+    if true_rig.is_file() and path.is_file() and path.read_bytes() == true_rig.read_bytes():
+        return "truth-assisted: the true rig"
+    if path.resolve() == take.paths.pose_rig.resolve():
+        return "default: the calibration as given, pose-corrected"
+    if path.resolve() == Path(take.calibration).resolve():
+        return "default: the calibration as given (no pose correction)"
+    return f"given: {rig_file}"
 
-    root = take.root
-    true_rig = root / "truth" / "cameras_true.toml"
-    calibration_is_truth = true_rig.is_file() and Path(take.calibration).read_bytes() == true_rig.read_bytes()
-    pose_rig = take.paths.pose_rig
-    rig = ("truth-assisted: the true rig as the calibration" if calibration_is_truth
-           else "default: the calibration as given, pose-corrected" if pose_rig.is_file()
-           else "default: the calibration as given (no pose correction)")
-    summary = take.paths.products / "products_summary.json"
-    pivot = json.loads(summary.read_text()).get("pivot") if summary.is_file() else None
+
+def _summary(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def inputs(take, truth: dict) -> dict:
+    """Which inputs made the results, as each result's summary records them: default or
+    truth-assisted, per result (the clouds, the vent track, the products)."""
+    clouds_rig = _summary(take.paths.analysis / "reconstruct_run.json").get("rig")
+    vent = _summary(take.paths.tracks / "vent_summary.json")
+    products = _summary(take.paths.products / "products_summary.json")
+    rigs = {"clouds": _rig_label(take, clouds_rig) if clouds_rig else None,
+            "vent": _rig_label(take, vent.get("rig")) if vent else None,
+            "products": _rig_label(take, products.get("rig")) if products else None}
+    labels = {v for v in rigs.values() if v}
+    rig = labels.pop() if len(labels) == 1 else "; ".join(f"{k}: {v}" for k, v in rigs.items() if v) or "no results"
+    pivot = products.get("pivot")
     confluence = _find(truth, "confluence_world")
-    _, track_pivot = read_vent_track(take.paths.analysis)
+    source = vent.get("tilt_pivot_source")
     if pivot is None:
         pivot_label = "no products"
     elif confluence is not None and np.allclose(pivot, confluence, atol=1e-6):
         pivot_label = "truth-assisted: --pivot at the truth's line confluence"
-    elif track_pivot is not None and np.allclose(pivot, track_pivot, atol=1e-6):
-        pivot_label = "default: the tracking's pivot"
+    elif products.get("pivot_source", "").startswith("given"):
+        pivot_label = "given by products --pivot"
+    elif source and source.startswith("given"):
+        pivot_label = "given by track --pivot"
     else:
-        pivot_label = "given by --pivot"
-    source = None
-    vent_summary = take.paths.tracks / "vent_summary.json"
-    if vent_summary.is_file():
-        source = json.loads(vent_summary.read_text()).get("tilt_pivot_source")
-    error = (None if pivot is None or confluence is None else (np.asarray(pivot) - np.asarray(confluence)).tolist())
-    return {"rig": rig, "pivot": pivot_label, "pivot_xyz": pivot, "pivot_tracking_source": source,
-            "pivot_error_m": error}
+        pivot_label = "default: the tracking's pivot"
+    error = None if pivot is None or confluence is None else (np.asarray(pivot) - np.asarray(confluence)).tolist()
+    return {"rig": rig, "rigs": rigs, "pivot": pivot_label, "pivot_xyz": pivot, "pivot_tracking_source": source,
+            "pivot_error_m": error, "velocity": products.get("velocity_computed", True)}
 
 
 def pose_errors(take, truth: dict) -> dict | None:
@@ -151,7 +167,7 @@ def measure(take_root, *, cloud_step: int = 5) -> dict:
            "clouds": cloud_errors(take, cloud_step) if take.paths.clouds.is_dir() else {}}
     out["vent"] = vent_track_accuracy(take.root) if (take.paths.tracks / "vent.csv").is_file() else None
     if (take.paths.products / "area.csv").is_file():
-        out["products"] = products_accuracy(take.root, take.paths.products)
+        out["products"] = products_accuracy(take.root, take.paths.products, velocity=out["inputs"]["velocity"])
         out["area_sigma"] = area_sigma_coverage(take)
     return out
 
@@ -202,6 +218,9 @@ def render(m: dict) -> str:
             lines.append(f"tilt: RMS {f(tl['rms_deg'], 4)} deg, mean {tl['mean_deg']:+.4f}, max |error| "
                          f"{f(tl['max_abs_deg'], 4)} deg ({tl['n']} frame sets)")
         for method, e in t.get("velocity", {}).items():
+            if not isinstance(e, dict):
+                lines.append(f"velocity {method}: {e}")
+                continue
             near = e.get("near_surface", {})
             if e.get("points"):
                 lines.append(f"velocity {method}: RMS error {f(e['rms_error_m_s'])} m/s on all {e['points']} points, "

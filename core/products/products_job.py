@@ -636,6 +636,7 @@ def run_products(take: Take, config: ProductsConfig | None = None, progress=None
         "notes": notes,
     }
     summary["products"].update(earlier_velocity)
+    summary["velocity_computed"] = bool(config.velocity)    # False: the velocity files are an earlier run's
     for method, failed in vel_failures.items():
         summary["products"][f"velocity_{method}"] = {"file": files.get(f"velocity_{method}"),
                                                      "span": config.cpd_span if method == "cpd" else 1,
