@@ -5,7 +5,9 @@
 
 Every command and sub-command the parser holds (found through its sub-parser actions, so a new
 one needs no entry here) gets a section with its `--help` exactly as argparse prints it at a
-terminal of COLUMNS=100 columns. tests/core/front_doors/test_docs.py holds it to the parser."""
+terminal of COLUMNS=100 columns. tests/core/front_doors/test_docs.py holds it to the parser.
+argparse's layout differs between Python versions (3.13 changed it): the file is Python 3.11's,
+the version tools/setup.sh requires; under another interpreter --check reports it stale."""
 from __future__ import annotations
 
 import argparse

@@ -245,6 +245,17 @@ OPTION_SETS = {
 }
 
 
+def _xyz(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise InputError(f"--pivot {text!r} is not three numbers separated by commas",
+                         fix="e.g. --pivot 0,0.24,8.37 (world frame, metres), or --pivot truth")
+    return values
+
+
 def main_bench(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="chutescope bench fea-align", description=__doc__.split("\n\n")[0])
     ap.add_argument("take", help="a synthetic uplook take with clouds and a vent track")
@@ -266,7 +277,7 @@ def main_bench(argv=None) -> int:
     except KeyError as e:
         print(f"unknown option set {e}; choose from {', '.join(OPTION_SETS)}", file=sys.stderr)
         return 2
-    pivot = a.pivot if a.pivot in (None, "truth") else [float(x) for x in a.pivot.split(",")]
+    pivot = a.pivot if a.pivot in (None, "truth") else _xyz(a.pivot)
     m = measure(Path(a.take), frames=_frames(a.frames), pivot=pivot, fea=a.fea, units=a.units, offset=a.offset,
                 options=opts, kind=a.kind, align_kind=a.align_kind)
     print(f"{len(m['frames'])} frame sets, weights: {m['weights']}, injected offset {a.offset:+.3f} m\n"

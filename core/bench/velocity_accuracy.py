@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import math
 import time
 import tomllib
 from pathlib import Path
@@ -186,7 +187,7 @@ def render_table(report: dict) -> str:
              f"KLT camera {report['camera']}",
              f"true vent speed (rig X-Y): mean {report['vent_speed_mean_m_s']:.2f} m/s; prethreshold keeps "
              f"{report['mean_points']:.0f} points per frame; scored: "
-             + ("every point" if not np.isfinite(report["surface_tol_m"])
+             + ("every point" if report["surface_tol_m"] is None
                 else f"the points within {report['surface_tol_m']:g} m of the true surface (--surface-tol)"),
              "",
              f"{'method':28s} {'pairs':>5s} {'points':>7s} {'true rms':>9s} {'local rms':>9s} {'err rms':>8s} "
@@ -230,7 +231,7 @@ def run(args) -> dict:
     klt = [p["klt"] for p in pairs if "klt" in p]
     rejected = {r: sum(x["rejected"][r] for x in klt) for r in (klt[0]["rejected"] if klt else {})}
     return {"take": str(take.root), "cloud": args.cloud, "start": args.start, "stop": args.start + args.pairs,
-            "camera": args.camera or take.camera_names[0], "surface_tol_m": args.surface_tol, "dt_s": float(np.mean([p["dt_s"] for p in pairs])),
+            "camera": args.camera or take.camera_names[0], "surface_tol_m": args.surface_tol if math.isfinite(args.surface_tol) else None, "dt_s": float(np.mean([p["dt_s"] for p in pairs])),
             "vent_speed_mean_m_s": float(np.mean([p["vent_speed_xy_m_s"] for p in pairs])),
             "mean_points": float(np.mean([p["n_a"] for p in pairs])),
             "klt_fb_px": float(np.median([x["median_fb_error_px"] for x in klt])) if klt else float("nan"),

@@ -81,7 +81,7 @@ def test_default_area_tilt_and_their_sigma(default_run):
     assert cover["within_2_sigma"] >= 0.8, cover
     assert cover["within_1_sigma"] >= 0.3, cover
     tilt = m["products"]["tilt"]
-    # about the tracking's pivot, the lines' confluence: the paper's 0.2 deg (README 0.011 deg)
+    # about the tracking's pivot, the lines' confluence: the paper's 0.2 deg (README 0.012 deg)
     assert tilt["n"] >= 20 and tilt["rms_deg"] < 0.2, tilt
 
 
