@@ -32,7 +32,8 @@ GRID_STEP_PX = 4.0
 DOMINANCE = 2.0                      # the best vote over the best one farther than PEAK_SEPARATION_PX
 PEAK_SEPARATION_PX = 12.0
 MIN_LINES = 12                       # lines through the refined point
-MAX_FRAME_SETS = 8                  # sampled over the take
+MAX_FRAME_SETS = 6                  # sampled over the take
+COARSE_PEAKS = 6                     # the coarse vote's peaks measured finely
 MIN_VIEW_SIGMA_PX = 1.0              # the convergence points' error per axis, at least (measured 0.1-2.5 px)
 
 
@@ -101,29 +102,45 @@ def _votes(points: np.ndarray, lines: np.ndarray, weights: np.ndarray, sigma_px:
     return votes
 
 
+def _candidates(lines, length, w, h, scale) -> list[tuple[np.ndarray, float]]:
+    """The vote's peaks, strongest first: a coarse vote (16 px grid, 8 px wide) finds the places
+    worth looking at, a fine one (every GRID_STEP_PX, VOTE_SIGMA_PX wide) around each of them
+    measures its peak; the fine votes of different peaks compare like for like."""
+    from scipy.ndimage import maximum_filter
+
+    step, wide = 4 * GRID_STEP_PX * scale, 8.0 * scale
+    gu, gv = np.meshgrid(np.arange(0, w, step), np.arange(0, h, step))
+    coarse = _votes(np.column_stack([gu.ravel(), gv.ravel()]), lines, length, wide).reshape(gu.shape)
+    peaks = np.argwhere((coarse == maximum_filter(coarse, size=3)) & (coarse > 0))
+    peaks = peaks[np.argsort(coarse[tuple(peaks.T)])[::-1][:COARSE_PEAKS]]
+    fine_step, sigma = GRID_STEP_PX * scale, VOTE_SIGMA_PX * scale
+    offsets = np.arange(-1.5 * step, 1.5 * step + 1e-9, fine_step)
+    out = []
+    for r, c in peaks:
+        ou, ov = np.meshgrid(gu[r, c] + offsets, gv[r, c] + offsets)
+        pts = np.column_stack([ou.ravel(), ov.ravel()])
+        votes = _votes(pts, lines, length, sigma)
+        i = int(np.argmax(votes))
+        out.append((pts[i], float(votes[i])))
+    return sorted(out, key=lambda t: -t[1])
+
+
 def convergence_point(gray: np.ndarray) -> tuple[Convergence | None, str]:
     """The point most straight segments of the image point at, or None with the reason."""
     lines, length = _lines(gray)
     if len(lines) < MIN_LINES:
         return None, f"{len(lines)} line segments"
     h, w = np.asarray(gray).shape[:2]
-    scale = max(1.0, w / 1280)       # the vote's grid and width grow with the image: the same cost at 4K
-    step, sigma = GRID_STEP_PX * scale, VOTE_SIGMA_PX * scale
-    gu, gv = np.meshgrid(np.arange(0, w, step), np.arange(0, h, step))
-    grid = np.column_stack([gu.ravel(), gv.ravel()])
-    from scipy.ndimage import maximum_filter
-
-    votes = _votes(grid, lines, length, sigma)
-    best = int(np.argmax(votes))
-    # the runner-up is another peak, not the slope of this one's ridges
-    image = votes.reshape(gu.shape)
-    peaks = ((image == maximum_filter(image, size=5)) & (image > 0)).ravel()
-    far = peaks & (np.linalg.norm(grid - grid[best], axis=1) > PEAK_SEPARATION_PX * scale)
-    runner_up = float(votes[far].max()) if far.any() else 0.0
-    dominance = float(votes[best] / runner_up) if runner_up > 0 else float("inf")
+    scale = max(1.0, w / 1280)       # the vote's grids and width grow with the image: the same cost at 4K
+    sigma = VOTE_SIGMA_PX * scale
+    candidates = _candidates(lines, length, w, h, scale)
+    best_uv, best_vote = candidates[0]
+    others = [v for uv, v in candidates[1:] if np.linalg.norm(uv - best_uv) > PEAK_SEPARATION_PX * scale]
+    runner_up = max(others, default=0.0)
+    dominance = float(best_vote / runner_up) if runner_up > 0 else float("inf")
     if dominance < DOMINANCE:
         return None, f"no clear convergence (the strongest point {dominance:.1f}x the next)"
-    uv = grid[best].astype(float)
+    uv = np.asarray(best_uv, float)
     for _ in range(5):       # weighted least squares on the lines through it
         d = lines @ np.append(uv, 1.0)
         near = np.abs(d) < 2 * sigma
