@@ -117,6 +117,10 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
                                            precision=2,
                                            description="A view whose reprojection error exceeds this, pixels, "
                                                        "is dropped while a majority of views remains")
+    find_confluence: bpy.props.BoolProperty(
+        name="Pivot from the Lines", default=True,
+        description="Measure the tilt about the suspension lines' confluence, found in the footage (off: about the "
+                    "rig origin; the Products panel's Pivot overrides either)")
     body_contrast: bpy.props.EnumProperty(
         name="Bodies", default="sky",
         items=[("sky", "Differ from the sky", "Canopy and payload are what differs from a fitted sky in colour or "
@@ -142,6 +146,8 @@ class ChuteScopeTrackingState(bpy.types.PropertyGroup):
         config = {"max_reproj_px": float(self.max_reproj_px)}
         if self.vent_radius_px > 0:
             config["vent_radius_px"] = float(self.vent_radius_px)
+        if not self.find_confluence:
+            config["confluence"] = False
         start = self.start_frame if self.start_frame >= 0 else None
         config["hints"], start = clip_hints(scene, take, start)
         if start is not None:

@@ -35,6 +35,7 @@ class CHUTESCOPE_PT_tracking(ChuteScopePanel, bpy.types.Panel):
         col.prop(state, "start_frame")
         col.prop(state, "vent_radius_px")
         col.prop(state, "max_reproj_px")
+        col.prop(state, "find_confluence")
         row = col.row(align=True)
         row.operator("chutescope.track_vent", icon="TRACKER")
         row.operator("chutescope.import_tracks", icon="IMPORT")

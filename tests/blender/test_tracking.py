@@ -432,7 +432,11 @@ def test_track_vent_runs_the_core_job_and_imports_its_tracks(scene, ring_take, m
     assert "vent" in bpy.data.objects and state.status == "done"
     state.start_frame, state.vent_radius_px = -1, 0.0
     bpy.ops.chutescope.track_vent()
-    assert calls[-1][2] is None and "vent_radius_px" not in calls[-1][3]
+    assert calls[-1][2] is None and "vent_radius_px" not in calls[-1][3] and "confluence" not in calls[-1][3]
+    state.find_confluence = False         # the tilt about the rig origin: the job is told so
+    bpy.ops.chutescope.track_vent()
+    assert calls[-1][3]["confluence"] is False
+    state.find_confluence = True
     # the user's click: a clip track named "vent" gives the start frame and the hint positions
     P = _points()
     _place_markers(scene, ring_take, "vent", P, ("cam2",))
