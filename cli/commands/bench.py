@@ -14,6 +14,7 @@ BENCHES = {
     "fea-read": ("fea_read_bench", "main_bench"),
     "fea-align": ("fea_align_bench", "main_bench"),
     "accuracy": ("take_accuracy", "main_bench"),
+    "features": ("features_bench", "main_bench"),
     "gui": ("gui_bench", "main_bench"),
     "flat-field": ("flat_field_matching", "main_bench"),
     "keys": None,
