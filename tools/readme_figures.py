@@ -22,13 +22,13 @@ from chutescope.core.footage.take import load_take
 
 
 def _gray8(take, cam_name: str, i: int | None) -> np.ndarray:
+    """The camera's frame i as 8-bit grey, linear in brightness (black where it was dropped)."""
+    from chutescope.core.reconstruction.features import to_8bit
+
     src = take.sources[cam_name]
     if i is None:
         return np.zeros((src.height, src.width), np.uint8)
-    img = src.read(i)
-    if img.ndim == 3:
-        img = img.mean(axis=2)
-    return (np.clip(img / src.full_scale, 0, 1) * 255).astype(np.uint8)
+    return to_8bit(src.read(i), src.full_scale, gamma=1.0)
 
 
 def cameras_figure(take_dir: str, k: int, out: Path) -> Path:
@@ -67,12 +67,13 @@ def clouds_figures(take_dir: str, k: int, out: Path) -> list[Path]:
     from chutescope.core.tracking.track_job import read_vent_track
 
     take = load_take(take_dir)
-    rig, rig_source = reconstruction_rig(take)
+    rig, _ = reconstruction_rig(take)
     fc = read_frame_clouds(frame_file(take.paths.clouds, k))
     kinds = {name: c.xyz[np.all(np.isfinite(c.xyz), axis=1)] for name, c in fc.clouds.items()}
     cam = rig[take.camera_names[0]]
     pts = np.vstack([kinds["pairwise"], kinds["triplet"]])
-    depth = cam.world_to_camera(pts)[:, 2]
+    pc = cam.world_to_camera(pts)                 # camera 1's frame: x across its view, z its depth
+    depth = pc[:, 2]
     lo, hi = np.percentile(depth, [2, 98])
     fs = take.time_base.frame_set(k)
     img = cv2.cvtColor(_gray8(take, cam.name, fs.frames[cam.name]), cv2.COLOR_GRAY2BGR)
@@ -86,8 +87,9 @@ def clouds_figures(take_dir: str, k: int, out: Path) -> list[Path]:
         cv2.circle(img, (int(u), int(v)), radius, tuple(int(x) for x in c), -1, cv2.LINE_AA)
     track, _ = read_vent_track(take.paths.analysis)
     vent = None
-    if track is not None and k in set(int(f) for f in track.frame):
-        vent = track.xyz_smooth[list(int(f) for f in track.frame).index(k)]
+    at = np.flatnonzero(np.asarray(track.frame, int) == k) if track is not None else []
+    if len(at):
+        vent = track.xyz_smooth[at[0]]
         if np.all(np.isfinite(vent)):
             u, v = cam.project(vent[None])[0] + 0.5
             cv2.circle(img, (int(u), int(v)), 6 * radius, (255, 255, 255), radius, cv2.LINE_AA)
@@ -100,7 +102,6 @@ def clouds_figures(take_dir: str, k: int, out: Path) -> list[Path]:
 
     # the side: horizontal axis across camera 1's view, vertical along its line of sight; the
     # frame spans the central 96 % of the points with a margin, and says how many lie outside
-    pc = cam.world_to_camera(pts)
     x_lo, x_hi = np.percentile(pc[:, 0], [2, 98])
     pad_x, pad_z = 0.3 * (x_hi - x_lo), 0.3 * (hi - lo)
     box = (x_lo - pad_x, x_hi + pad_x, lo - pad_z, hi + pad_z)
