@@ -33,15 +33,6 @@ from ..footage.take import load_take
 from ..synth.surface_truth import read_truth
 
 
-def _find(d: dict, key: str):
-    for k, v in d.items():
-        if k == key:
-            return v
-        if isinstance(v, dict) and (found := _find(v, key)) is not None:
-            return found
-    return None
-
-
 def _rig_label(take, rig_file: str | None) -> str:
     """default or truth-assisted, from the rig file a result says it was made with."""
     true_rig = take.root / "truth" / "cameras_true.toml"
@@ -73,7 +64,7 @@ def inputs(take, truth: dict) -> dict:
     labels = {v for v in rigs.values() if v}
     rig = labels.pop() if len(labels) == 1 else "; ".join(f"{k}: {v}" for k, v in rigs.items() if v) or "no results"
     pivot = products.get("pivot")
-    confluence = _find(truth, "confluence_world")
+    confluence = truth.get("parachute", {}).get("confluence_world")   # where uplook.py writes it
     source = vent.get("tilt_pivot_source")
     if pivot is None:
         pivot_label = "no products"
