@@ -40,7 +40,6 @@ MIN_VIEW_SIGMA_PX = 1.0              # the convergence points' error per axis, a
 @dataclass
 class Convergence:
     uv: np.ndarray           # pixel (first pixel centre at 0, 0)
-    sigma_px: float          # of the point, from the lines' residuals
     n_lines: int
     dominance: float         # its vote over the next peak's
 
@@ -51,7 +50,6 @@ class ConfluenceEstimate:
     sigma_m: np.ndarray | None       # per axis: the views' disagreement through the geometry, and the scatter
     frame_sets: list = field(default_factory=list)      # those that gave a point
     per_frame: dict = field(default_factory=dict)       # k -> xyz
-    views: dict = field(default_factory=dict)           # k -> {camera: uv}
     reasons: dict = field(default_factory=dict)         # k -> why no point
     view_sigma_px: float | None = None                  # the error per view the sigma assumes
 
@@ -155,19 +153,14 @@ def convergence_point(gray: np.ndarray) -> tuple[Convergence | None, str]:
         uv = uv_new
         if moved < 1e-3:
             break
-    r = lines[near] @ np.append(uv, 1.0)
-    dof = max(int(near.sum()) - 2, 1)
-    s2 = float(np.sum(wt * r ** 2) / np.sum(wt) * len(wt) / dof)
-    cov = s2 * np.linalg.inv((A * (wt / wt.mean())[:, None]).T @ A)
-    return Convergence(uv=uv, sigma_px=float(np.sqrt(np.trace(cov) / 2)), n_lines=int(near.sum()),
-                       dominance=dominance), "ok"
+    return Convergence(uv=uv, n_lines=int(near.sum()), dominance=dominance), "ok"
 
 
-def sampled_frame_sets(complete: list[int], n: int = MAX_FRAME_SETS) -> list[int]:
-    """Up to n frame sets spread over the complete ones."""
-    if len(complete) <= n:
-        return list(complete)
-    return [complete[int(i)] for i in np.linspace(0, len(complete) - 1, n).round()]
+def sampled_frame_sets(usable: list[int], n: int = MAX_FRAME_SETS) -> list[int]:
+    """Up to n of the usable frame sets, spread over them."""
+    if len(usable) <= n:
+        return list(usable)
+    return [usable[int(i)] for i in np.linspace(0, len(usable) - 1, n).round()]
 
 
 def estimate_confluence(rig: Rig, frame_images, *, max_reproj_px: float = 2.0) -> ConfluenceEstimate:
@@ -191,15 +184,14 @@ def estimate_confluence(rig: Rig, frame_images, *, max_reproj_px: float = 2.0) -
                 why[name] = reason
             else:
                 uv[0, c] = found.uv
-        views = {n: uv[0, c].tolist() for c, n in enumerate(names) if np.all(np.isfinite(uv[0, c]))}
-        if len(views) < 2:
+        if np.all(np.isfinite(uv[0]), axis=1).sum() < 2:
             est.reasons[k] = "; ".join(f"{n}: {w}" for n, w in why.items()) or "fewer than two views"
             continue
         tri = triangulate_track(rig, uv, max_reproj_px=max_reproj_px)
         if not tri.ok[0]:
             est.reasons[k] = f"the views disagree ({tri.status[0]})"
             continue
-        est.per_frame[k], est.views[k] = tri.xyz[0], views
+        est.per_frame[k] = tri.xyz[0]
         est.frame_sets.append(int(k))
         residuals.append(float(tri.reproj_px[0]))
         seen.append(tri.used[0])

@@ -354,9 +354,10 @@ def run_tracking(take, *, target: str = "vent", start: int | None = None, config
         track(list(range(start_k, n)), acquired, start_k)
         if start_k > 0:     # backward from the start, seeded by the same acquisition
             track(list(range(start_k - 1, -1, -1)), acquired, start_k)
-        pivot = _tilt_pivot(take, rig, frames, config, notes, uv, reason)
+        tri = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
+        pivot = _tilt_pivot(take, rig, frames, config, notes, tri.xyz[tri.ok])
         summary = _write(take, out, tb, rig, uv, score, reason, config, rig_file, flat_field, radius_used, start_k,
-                         notes, t_start, polarity=polarity, pivot=pivot)
+                         notes, t_start, polarity=polarity, pivot=pivot, tri=tri)
         if summary["frames_ok"] == 0:   # what acquisition took for the vent was not one: say what it saw
             summary["notes"].append("no frame set gave a point")
             summary = _failed_with_pictures(summary, out, frames.read(start_k)[0], radii, start_k)
@@ -376,9 +377,11 @@ def _failed_with_pictures(summary: dict, out: Path, images: dict, radii: dict | 
 
 def _write(take, out: Path, tb, rig: Rig, uv, score, reason, config: TrackConfig, rig_file: str, flat_field: bool,
            radius_used: dict, start_k, notes: list, t_start: float, failed: bool = False,
-           polarity: float = 0.0, pivot: dict | None = None) -> dict:
+           polarity: float = 0.0, pivot: dict | None = None, tri=None) -> dict:
+    """tri: the track's triangulation of uv, where the caller has it already."""
     names = take.camera_names
-    tri = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
+    if tri is None:
+        tri = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
     R_rig, origin = rig.rig_frame()
     ok = tri.ok
     smooth, _ = distance_smoothed(tb.times_s, tri.xyz, origin, order=config.smooth_order,
@@ -441,11 +444,12 @@ def _given_pivot(config: TrackConfig, origin: np.ndarray) -> dict:
     return {"xyz": origin, "source": "the rig origin"}
 
 
-def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: list, uv, reason) -> dict:
+def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: list, vent_xyz: np.ndarray) -> dict:
     """The point the tilt is measured about: --pivot, else the suspension lines' confluence found
     in the footage (core/tracking/confluence.py), else the rig origin (with the reason noted).
     A found point must lie between the rig and the canopy: clearly nearer than the tracked vent
-    (the gore seams meet at the vent, and where the lines are faint the vent could win the vote)."""
+    (vent_xyz, its triangulated points; the gore seams meet at the vent, and where the lines are
+    faint the vent could win the vote)."""
     from .confluence import estimate_confluence, sampled_frame_sets
 
     _, origin = rig.rig_frame()
@@ -471,9 +475,8 @@ def _tilt_pivot(take, rig: Rig, frames: "_Frames", config: TrackConfig, notes: l
     if est.xyz is None:
         return fallback("; ".join(f"frame set {k}: {why}" for k, why in list(est.reasons.items())[:3])
                         or "no frame set gave a point", est)
-    vent = triangulate_track(rig, uv, max_reproj_px=config.max_reproj_px, view_status=reason)
-    if vent.ok.any():
-        vent_range = float(np.median(np.linalg.norm(vent.xyz[vent.ok] - origin, axis=1)))
+    if len(vent_xyz):
+        vent_range = float(np.median(np.linalg.norm(vent_xyz - origin, axis=1)))
         found_range = float(np.linalg.norm(est.xyz - origin))
         if found_range > CONFLUENCE_MAX_RANGE_FRACTION * vent_range:
             return fallback(f"the lines meet {found_range:.1f} m away, not clearly nearer than the vent "
