@@ -26,3 +26,21 @@ def number(kind=float, *, minimum=None, above=None, below=None):
         return v
 
     return parse
+
+
+def point(n: int, *, keyword: str | None = None):
+    """An argparse `type`: "X,Y,Z" -> n floats, or `keyword` itself where one is allowed."""
+
+    def parse(text: str):
+        if keyword is not None and text == keyword:
+            return text
+        try:
+            values = [float(v) for v in text.split(",")]
+        except ValueError:
+            values = []
+        if len(values) != n or not all(math.isfinite(v) for v in values):
+            also = f" or {keyword!r}" if keyword else ""
+            raise argparse.ArgumentTypeError(f"{text!r} is not {n} numbers separated by commas{also}")
+        return values
+
+    return parse

@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..footage.take_paths import TakePaths
+from .arguments import point
 
 
 def _frames(text: str) -> list[int]:
@@ -245,22 +246,11 @@ OPTION_SETS = {
 }
 
 
-def _xyz(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != 3:
-        raise InputError(f"--pivot {text!r} is not three numbers separated by commas",
-                         fix="e.g. --pivot 0,0.24,8.37 (world frame, metres), or --pivot truth")
-    return values
-
-
 def main_bench(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="chutescope bench fea-align", description=__doc__.split("\n\n")[0])
     ap.add_argument("take", help="a synthetic uplook take with clouds and a vent track")
     ap.add_argument("--frames", default="0:99", help="frame sets, e.g. 0:99 or 0:99:5 or 3,7 (default 0:99)")
-    ap.add_argument("--pivot", help="x,y,z of the axis pivot, or 'truth' (the true line confluence: a "
+    ap.add_argument("--pivot", type=point(3, keyword="truth"), help="x,y,z of the axis pivot, or 'truth' (the true line confluence: a "
                                     "truth-assisted figure); default: the vent track's pivot, as `fea` uses it")
     ap.add_argument("--fea", required=True, help="a mesh file in the canopy frame (as `fea --mesh` reads it), or "
                                                  "'truth' (each frame set's own true canopy: a truth-assisted figure)")
@@ -277,8 +267,7 @@ def main_bench(argv=None) -> int:
     except KeyError as e:
         print(f"unknown option set {e}; choose from {', '.join(OPTION_SETS)}", file=sys.stderr)
         return 2
-    pivot = a.pivot if a.pivot in (None, "truth") else _xyz(a.pivot)
-    m = measure(Path(a.take), frames=_frames(a.frames), pivot=pivot, fea=a.fea, units=a.units, offset=a.offset,
+    m = measure(Path(a.take), frames=_frames(a.frames), pivot=a.pivot, fea=a.fea, units=a.units, offset=a.offset,
                 options=opts, kind=a.kind, align_kind=a.align_kind)
     print(f"{len(m['frames'])} frame sets, weights: {m['weights']}, injected offset {a.offset:+.3f} m\n"
           f"pivot {np.round(m['pivot'], 4).tolist()}: {m['pivot_source']}\nFEA: {m['fea_source']}")
