@@ -44,3 +44,17 @@ def point(n: int, *, keyword: str | None = None):
         return values
 
     return parse
+
+
+def sizes(text: str) -> list[tuple[int, int]]:
+    """An argparse `type`: "1280x800,3840x2400" -> [(1280, 800), (3840, 2400)], each at least 32x20."""
+    out = []
+    for item in text.split(","):
+        item = item.strip().lower()
+        w, sep, h = item.partition("x")
+        if not sep or not w.isdigit() or not h.isdigit() or int(w) < 32 or int(h) < 20:
+            raise argparse.ArgumentTypeError(f"{item!r} is not WIDTHxHEIGHT (at least 32x20), e.g. 1280x800")
+        out.append((int(w), int(h)))
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one size, e.g. 1280x800")
+    return out

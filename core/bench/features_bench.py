@@ -30,7 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from .arguments import sizes
 
 MIN_EXTRA = 0.1      # of plain SIFT's time: below it the steps' shares are timing noise
 
@@ -89,20 +89,9 @@ def _frame(workdir: Path, width: int, height: int) -> tuple[np.ndarray, float]:
     return np.asarray(src.read(0)), float(src.full_scale)
 
 
-def _sizes(text: str) -> list[tuple[int, int]]:
-    out = []
-    for part in text.split(","):
-        try:
-            w, h = (int(v) for v in part.lower().split("x"))
-        except ValueError:
-            raise InputError(f"--sizes {text!r}: {part!r} is not WIDTHxHEIGHT", fix="e.g. --sizes 1280x800,3840x2400")
-        out.append((w, h))
-    return out
-
-
 def main_bench(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="chutescope bench features", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", default="1280x800,3840x2400", help="image sizes (default 1280x800,3840x2400)")
+    ap.add_argument("--sizes", type=sizes, default="1280x800,3840x2400", help="image sizes (default 1280x800,3840x2400)")
     ap.add_argument("--workdir", help="keep (and reuse) the synthetic takes here (default: a temporary folder)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per step; the median is shown (default 3)")
     ap.add_argument("--json", help="also write the figures to this file")
@@ -113,7 +102,7 @@ def main_bench(argv=None) -> int:
         workdir = Path(a.workdir) if a.workdir else Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
         results = {}
-        for w, h in _sizes(a.sizes):
+        for w, h in a.sizes:
             frame, full_scale = _frame(workdir, w, h)
             rows = results[f"{w}x{h}"] = measure(frame, full_scale, repeat=a.repeat)
             print(f"\n{w}x{h}, camera 1 of a synthetic uplook frame ({frame.dtype}, full scale {full_scale:g})")

@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .arguments import number
+from .arguments import number, sizes
 
 STAGES = ("features", "matching", "triplets", "triangulation", "cleaning")
 REFERENCE_STAGES = ("features", "matching", "triangulation")
@@ -71,25 +71,12 @@ STRETCH_LO, STRETCH_SPAN = 0.04, 0.5   # --reference-8bit stretch (tests/core/re
 
 
 # ---- arguments ---------------------------------------------------------------------------
-def _sizes(text: str) -> list[tuple[int, int]]:
-    out = []
-    for item in text.split(","):
-        item = item.strip().lower()
-        w, sep, h = item.partition("x")
-        if not sep or not w.isdigit() or not h.isdigit() or int(w) < 32 or int(h) < 20:
-            raise argparse.ArgumentTypeError(f"{item!r} is not WIDTHxHEIGHT (at least 32x20), e.g. 1280x800")
-        out.append((int(w), int(h)))
-    if not out:
-        raise argparse.ArgumentTypeError("give at least one size, e.g. 1280x800")
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="chutescope bench reconstruct",
         description="Per-frame reconstruction (features, matching, triplets, triangulation, cleaning) on "
                     "synthetic uplook frames, against pycolmap's generic pipeline on the same frames.")
-    p.add_argument("--sizes", type=_sizes, default=_sizes(DEFAULT_SIZES), metavar="WxH[,WxH...]",
+    p.add_argument("--sizes", type=sizes, default=sizes(DEFAULT_SIZES), metavar="WxH[,WxH...]",
                    help=f"image sizes (default {DEFAULT_SIZES})")
     p.add_argument("--frames", type=number(int, minimum=1), default=1, metavar="N",
                    help="frame sets per size (default 1; synthesizing a 3840x2400 take of one frame set "
