@@ -164,6 +164,7 @@ class _Inputs:
         pivot = config.pivot if config.pivot is not None else track_pivot
         self.pivot = np.asarray(pivot, float) if pivot is not None else self.plane_origin.copy()
         self.pivot_given = config.pivot is not None
+        self.pivot_source = "given (--pivot)" if self.pivot_given else _tracking_pivot_source(take)
 
     def clouds(self, k: int) -> FrameClouds:
         if k not in self._cache:
@@ -581,7 +582,7 @@ def run_products(take: Take, config: ProductsConfig | None = None, progress=None
         notes.append("no vent track: tilt, skirt, profile and vent-subtracted velocities need "
                      f"`bin/chutescope track {take.root} --target vent`")
     if not inp.pivot_given:
-        source = _tracking_pivot_source(take)
+        source = inp.pivot_source
         if not source.startswith("the suspension lines' confluence"):
             notes.append("tilt and the canopy axis are measured about "
                          + (f"the tracking's pivot ({source})" if inp.vent is not None else "the rig origin")
@@ -609,7 +610,7 @@ def run_products(take: Take, config: ProductsConfig | None = None, progress=None
     summary = {
         "take": str(take.root), "frames": inp.frames, "rig": inp.rig_file,
         "pivot": inp.pivot.tolist(),
-        "pivot_source": "given (--pivot)" if inp.pivot_given else _tracking_pivot_source(take),
+        "pivot_source": inp.pivot_source,
         "projection_frame": {"R": inp.plane_R.tolist(), "origin": inp.plane_origin.tolist(),
                                                           "about": "rig frame: rows x, y, line of sight (world)"},
         "products": {
